@@ -106,13 +106,13 @@ class MovingCounts(ClassCounts):
     """Mean number within 50 m of the ego per key frame of agents that move or may move
     (pedestrians include standing ones; moving trailers come with their truck)."""
 
-    bicycle: float = 0.6
-    bus: float = 0.6
-    car: float = 12.0
-    motorcycle: float = 0.6
+    bicycle: float = 0.4
+    bus: float = 0.4
+    car: float = 3.5
+    motorcycle: float = 0.4
     pedestrian: float = 14.0
-    trailer: float = 0.4
-    truck: float = 2.5
+    trailer: float = 0.2
+    truck: float = 0.9
 
 
 @dataclass(frozen=True)
@@ -138,14 +138,14 @@ class RegimeConfig:
     walk_mean_s: float = 8.0
     random_walk_mean_s: float = 6.0
     # next intent after cruise (relative weights)
-    w_accelerate: float = 0.3
-    w_brake: float = 0.3
-    w_lane_change: float = 0.4
+    w_accelerate: float = 0.25
+    w_brake: float = 0.15
+    w_lane_change: float = 0.3
     w_stop_and_go: float = 0.07
-    w_cruise: float = 0.08
+    w_cruise: float = 0.3
     p_full_stop: float = 0.15
     """Share of brakes that end at standstill (``stopped``); buses use three times as many."""
-    p_turn: float = 0.6
+    p_turn: float = 0.75
     """Probability that an agent vehicle turns at a junction (half right, half left)."""
     p_turn_ego: float = 0.3
     p_turn_accel: float = 0.5
@@ -303,19 +303,21 @@ class _SceneType:
     setback: tuple[float, float]
     p_hedge: float
     p_trees: float
-    signal_cycle: tuple[float, float]
+    p_rtor: float  # share of signalised junctions where a right turn on red is allowed (after stopping)
+    signal_min_green: tuple[float, float]
+    signal_max_green: tuple[float, float]
     p_signal: tuple[float, float, float]
     """Probability that a junction is signalised when none, one or both of its streets have more than
     one lane per direction (others give priority to the wider street)."""
 
 
 _SCENE_TYPE_PARAMS = {
-    "urban": _SceneType((55, 100), (50, 95), (0.65, 0.35), 0.75, (3.0, 5.0), (10.0, 14.0), 0.12,
-                        (8, 30), (0, 6), (8, 22), (6, 30), (0.0, 1.5), 0.1, 0.5, (24, 40), (0.3, 0.75, 0.95)),
-    "suburb": _SceneType((130, 220), (110, 200), (0.8, 0.2), 0.45, (2.0, 3.0), (12.0, 17.0), 0.12,
-                         (10, 20), (8, 25), (8, 15), (4, 9), (4.0, 12.0), 0.5, 0.5, (24, 40), (0.1, 0.5, 0.8)),
+    "urban": _SceneType((55, 100), (50, 95), (0.35, 0.45, 0.2), 0.75, (3.0, 5.0), (11.0, 15.0), 0.12,
+                        (8, 30), (0, 6), (8, 22), (6, 30), (0.0, 1.5), 0.1, 0.5, 0.5, (4, 6), (10, 18), (0.1, 0.3, 0.7)),
+    "suburb": _SceneType((130, 220), (110, 200), (0.6, 0.4), 0.45, (2.0, 3.0), (12.0, 17.0), 0.12,
+                         (10, 20), (8, 25), (8, 15), (4, 9), (4.0, 12.0), 0.5, 0.5, 0.7, (4, 6), (10, 18), (0.05, 0.3, 0.7)),
     "highway": _SceneType((5000, 5000), (250, 400), (0.0, 0.3, 0.5, 0.2), 0.0, (0.0, 0.0), (24.0, 30.0), 0.0,
-                          (20, 60), (20, 120), (10, 30), (5, 15), (15.0, 40.0), 0.0, 0.0, (60, 60), (0.0, 0.0, 0.0)),
+                          (20, 60), (20, 120), (10, 30), (5, 15), (15.0, 40.0), 0.0, 0.0, 0.0, (4, 6), (10, 18), (0.0, 0.0, 0.0)),
 }
 
 # density multipliers per scene type (moving, parked), TRACKING_CLASSES order; normalised at run
@@ -333,8 +335,8 @@ _SCENE_TYPE_MULT = {
 # over 60 default scenes, so that the configured counts are the realised means (about +-15%; the
 # per-scene variation is much larger).
 #                         bic   bus   car   mot   ped   trl   trk
-_CALIB_MOVING = np.array([0.95, 1.20, 1.70, 0.90, 0.83, 3.50, 1.25])
-_CALIB_PARKED = np.array([1.25, 1.10, 0.95, 0.82, 1.00, 1.55, 1.30])
+_CALIB_MOVING = np.array([0.75, 0.85, 1.10, 0.75, 1.12, 0.65, 0.85])
+_CALIB_PARKED = np.array([1.05, 1.10, 1.16, 1.35, 1.00, 1.30, 1.18])
 
 # Conflicting movements at a junction (right-hand traffic): _CONFLICT[mine, relation, theirs] with
 # movements 0 straight, 1 right, 2 left and relations 0 oncoming, 1 coming from my left, 2 from my right
@@ -347,10 +349,6 @@ for _m, _r, _t in ((0, 0, 2), (0, 1, 0), (0, 1, 2), (0, 2, 0), (0, 2, 1), (0, 2,
 # Gauss-Legendre 3-point rule on [0, 1] (exact for the quadratic speed profile within a step)
 _GL_X = np.array([0.5 - 0.5 * math.sqrt(0.6), 0.5, 0.5 + 0.5 * math.sqrt(0.6)])
 _GL_W = np.array([5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0])
-
-
-def _EXP_get(k, d):
-    return globals().get('_EXP', {}).get(k, d)
 
 
 def _nz(mask: np.ndarray) -> np.ndarray:
@@ -404,22 +402,16 @@ class _Roads:
         # signals, indexed (i1, j0): axis-1 street i1 crossing axis-0 street j0
         n0, n1 = len(self.pos[0]), len(self.pos[1])
         major = (self.nl[0][None, :] - self.nl[1][:, None]).astype(np.float64)
-        self.split = _clip(0.5 + 0.1 * major + rng.uniform(-0.08, 0.08, size=(n1, n0)), 0.3, 0.7)
-        if _EXP_get("coord", 0):
-            # one cycle length per area, offsets for a green wave towards +x and +y at about the
-            # usual cruising speed (the other directions meet the lights at random)
-            c0 = rng.uniform(*st.signal_cycle)
-            self.cycle = np.full((n1, n0), c0)
-            v_wave = 0.8 * float(np.mean(st.vlim)) + 0.5
-            t0 = (self.pos[1][:, None] + self.pos[0][None, :]) / v_wave + rng.uniform(-0.1, 0.1, size=(n1, n0)) * c0
-            self.offset = np.mod(-t0, c0)
-        else:
-            self.cycle = rng.uniform(*st.signal_cycle, size=(n1, n0))
-            self.offset = rng.uniform(0.0, 1.0, size=(n1, n0)) * self.cycle
+        # vehicle-actuated signals (see update_signals): minimum green, and a maximum green per
+        # axis that favours the wider street
+        self.gmin = rng.uniform(*st.signal_min_green, size=(n1, n0))
+        gmax = rng.uniform(*st.signal_max_green, size=(n1, n0))
+        self.gmax = np.stack((gmax * _clip(1.0 + 0.25 * major, 0.6, 1.5), gmax * _clip(1.0 - 0.25 * major, 0.6, 1.5)), axis=-1)
+        self.phase = (2 * rng.integers(0, 2, size=(n1, n0))).astype(np.int8)
+        self.rtor = rng.random((n1, n0)) < st.p_rtor
+        self.t_phase = -rng.uniform(0.0, 1.0, size=(n1, n0)) * gmax
         wide = (self.nl[0][None, :] >= 2).astype(np.int64) + (self.nl[1][:, None] >= 2)
         self.signal = rng.random((n1, n0)) < np.asarray(st.p_signal)[wide]
-        if globals().get("_EXP", {}).get("allsig") and not highway:
-            self.signal[:] = True
         self.n_junctions = n1 * n0
         # priority axis of unsignalised junctions: the street with more lanes (ties at random)
         self.major = np.where(major > 0, 0, np.where(major < 0, 1, rng.integers(0, 2, size=(n1, n0))))
@@ -430,12 +422,29 @@ class _Roads:
     def bike_d(self, a: int, k: int) -> float:
         return -(float(self.med[a][k]) + float(self.nl[a][k]) * W_LANE) + 0.6
 
-    def green(self, axis: np.ndarray, i1: np.ndarray, j0: np.ndarray, t: float) -> np.ndarray:
-        """Green for traffic along ``axis`` at junction (i1, j0); 2.5 s amber/all-red after each phase."""
-        c = self.cycle[i1, j0]
-        g = self.split[i1, j0] * c
-        tau = np.mod(t + self.offset[i1, j0], c)
-        return np.where(axis == 0, tau < g - 2.5, (tau >= g) & (tau < c - 2.5))
+    def green(self, axis: np.ndarray, i1: np.ndarray, j0: np.ndarray) -> np.ndarray:
+        """Green for traffic along ``axis`` at junction (i1, j0) now."""
+        return self.phase[i1, j0] == 2 * np.asarray(axis)
+
+    def update_signals(self, t: float, call: np.ndarray, ext: np.ndarray) -> None:
+        """Advance the signal phases (0: axis 0 green, 1: its amber/all-red, 2: axis 1 green, 3: its
+        amber/all-red) given, per junction and axis, whether traffic or pedestrians wait or approach
+        (``call``) and whether traffic is about to pass the line (``ext``, the green is extended).
+
+        A green rests while the cross street has no demand, and ends after the minimum green once
+        its own approach gaps out, or at the maximum green; amber and all-red last 2.5 s."""
+        ph, el = self.phase, t - self.t_phase
+        a = (ph // 2).astype(np.int64)
+        on_green = (ph % 2) == 0
+        i1, j0 = np.indices(ph.shape)
+        own_ext = ext[i1, j0, a]
+        other_call = call[i1, j0, 1 - a]
+        gmax = self.gmax[i1, j0, a]
+        end_green = on_green & (el >= self.gmin) & other_call & (~own_ext | (el >= gmax))
+        end_amber = ~on_green & (el >= 2.5)
+        step = end_green | end_amber
+        self.phase = np.where(step, (ph + 1) % 4, ph).astype(np.int8)
+        self.t_phase = np.where(step, t, self.t_phase)
 
     def chord_length(self, cx: float, cy: float, r: float) -> float:
         """Total street length within ``r`` of (cx, cy)."""
@@ -478,10 +487,9 @@ _FIELDS: tuple[tuple[str, type, float], ...] = (
     # cached data of the next junction: half width of the cross street, keys (junction * 2 + axis)
     # of my approach and of the cross approach, signal timing, priority
     ("jhw", _F8, 0), ("jk", _I64, 0), ("jx", _I64, 0), ("jsig", _B, 0), ("jminor", _B, 0),
-    ("jcyc", _F8, 1), ("joff", _F8, 0), ("jgs", _F8, 0), ("jge", _F8, 1),
     # junction manoeuvre
     ("turn", _I8, 0), ("tkind", _I8, 0), ("rst", _F8, 0), ("rend", _F8, 0), ("dnew", _F8, 0), ("nlane", _I64, 0),
-    ("vturn", _F8, 0), ("vlead", _F8, _INF), ("glead", _F8, _INF), ("ltw", _F8, 0), ("hold", _B, 0), ("ltc", _B, 0), ("enter_ok", _B, 1), ("jclear", _B, 1), ("bstop", _F8, 2.0), ("ywait", _F8, 0), ("bturn", _F8, 1.5), ("tbrk", _B, 0),
+    ("vturn", _F8, 0), ("vlead", _F8, _INF), ("glead", _F8, _INF), ("ltw", _F8, 0), ("hold", _B, 0), ("ltc", _B, 0), ("enter_ok", _B, 1), ("jclear", _B, 1), ("bstop", _F8, 2.0), ("tlane", _I64, -1), ("ywait", _F8, 0), ("bturn", _F8, 1.5), ("tbrk", _B, 0),
     ("th0", _F8, 0), ("om", _F8, 0), ("av0", _F8, 0), ("aa", _F8, 0), ("se", _F8, 0), ("sig", _F8, 0),
     ("ax0", _F8, 0), ("ay0", _F8, 0), ("nax", _I8, 0), ("nst", _I64, 0), ("ndr", _F8, 1),
     # regime
@@ -613,11 +621,6 @@ class _SceneSimulator:
         self.stype = SCENE_TYPES[min(int(np.searchsorted(np.cumsum(w) / w.sum(), u, "right")), 2)]
         self.highway = self.stype == "highway"
         st = _SCENE_TYPE_PARAMS[self.stype]
-        import dataclasses as _dc
-        if _EXP_get('lanes_' + self.stype, None) is not None:
-            st = _dc.replace(st, lanes=tuple(_EXP_get('lanes_' + self.stype, None)))
-        if _EXP_get('psig_' + self.stype, None) is not None:
-            st = _dc.replace(st, p_signal=tuple(_EXP_get('psig_' + self.stype, None)))
         self.st = st
         t_total = self.n_total * self.dt
         self.extent = float(cfg.despawn_radius_m + 60.0 + (st.vlim[1] + 2.0) * t_total)
@@ -636,7 +639,7 @@ class _SceneSimulator:
         fac[_PED] = f_ped
         self.count_moving = cfg.moving.as_array() * np.divide(own_m, mult_m, out=np.zeros(_NCLS), where=mult_m > 0) * fac
         self.count_parked = cfg.parked.as_array() * np.divide(own_p, mult_p, out=np.zeros(_NCLS), where=mult_p > 0) * fac
-        self.target_moving = self.count_moving * np.asarray(_EXP_get('calm', _CALIB_MOVING))
+        self.target_moving = self.count_moving * _CALIB_MOVING
         self.target_parked = self.count_parked * _CALIB_PARKED
         self.ag = _Agents(256)
         self.next_gid = 0
@@ -722,14 +725,10 @@ class _SceneSimulator:
         g.sj[i] = g.dr[i] * r.pos[1 - a][m]
         i1, j0 = r.junction_ij(a, int(g.st[i]), m)
         key = i1 * len(r.pos[0]) + j0
-        c, gsplit = r.cycle[i1, j0], r.split[i1, j0] * r.cycle[i1, j0]
         g.jhw[i] = r.hw[1 - a][m]
         g.jk[i], g.jx[i] = 2 * key + a, 2 * key + 1 - a
         g.jsig[i] = r.signal[i1, j0]
         g.jminor[i] = not r.signal[i1, j0] and a != r.major[i1, j0]
-        # green window in cycle time (2.5 s amber/all-red at the end of each phase), see _Roads.green
-        g.jcyc[i], g.joff[i] = c, r.offset[i1, j0]
-        g.jgs[i], g.jge[i] = (0.0, gsplit - 2.5) if a == 0 else (gsplit, c - 2.5)
 
     def _ped_corner(self, i: int) -> None:
         """Next corner (decision point) along pedestrian i's guide."""
@@ -789,7 +788,7 @@ class _SceneSimulator:
                 h_l.append(h[k])
                 e_l.append(np.full(len(k), e))
                 # traffic concentrates on the wider streets (per lane, 1.4 times more on a two-lane street)
-                w_l.append(h[k] * (1.0 if sidewalk else r.nl[a][k] ** _EXP_get('wexp', 1.5)))
+                w_l.append(h[k] * (1.0 if sidewalk else r.nl[a][k] ** 1.5))
             hl = np.concatenate(h_l)
             self._cand = (np.concatenate(ax_l), np.concatenate(k_l), hl, np.concatenate(e_l), np.cumsum(np.concatenate(w_l)))
             self._cand_key = key
@@ -907,7 +906,7 @@ class _SceneSimulator:
         rng, r, g = self.rng, self.roads, self.ag
         pt = self._sample_street_point(r0, r1, sidewalk=False)
         if pt is None:
-            self._tcount('SPAWNFAIL0', 0); return False
+            return False
         a, k, z = pt
         ex, ey = self.ego_xy()
         dr = float(rng.choice((-1.0, 1.0)))
@@ -935,10 +934,16 @@ class _SceneSimulator:
         total_behind = (0.8 + lt if tow else 0.0)
         # the whole combination starts inside the region
         rear = 0.5 * l + total_behind
+        out = math.hypot(px - rear * ux - ex, py - rear * uy - ey) - r1
+        if out > 0 and (px - ex) * ux + (py - ey) * uy < 0:
+            # heading in with the rear still outside: start a little further in
+            s += out + 0.5
+            z = dr * s
+            px, py = ox + s * ux + d * nx, oy + s * uy + d * ny
         if max(math.hypot(px - ex, py - ey), math.hypot(px - rear * ux - ex, py - rear * uy - ey)) > r1:
-            self._tcount('SPAWNFAIL1', 0); return False
+            return False
         if not self._clear(px, py, ux, uy, 0.5 * l, 0.5 * w + 0.2, 8.0, 8.0 + total_behind):
-            self._tcount('SPAWNFAIL2', 0); return False
+            return False
         vl = float(r.vlim[a][k])
         if vcls == _BIC:
             vfac = rng.uniform(3.5, 7.0)
@@ -952,7 +957,7 @@ class _SceneSimulator:
         cx, cy = px - ux * 0.5 * (tl - l), py - uy * 0.5 * (tl - l)
         v_safe = self._safe_speed(cx, cy, ux, uy, w, tl, v_init)
         if v_safe is None:
-            self._tcount('SPAWNFAIL3', 0); return False
+            return False
         i = self._new_agent(vcls, _KIND_DRIVER)
         g.w[i], g.l[i], g.h[i] = w, l, h
         g.bias[i] = bias
@@ -1467,7 +1472,7 @@ class _SceneSimulator:
         v^2 |dd| 5.77 / L^2 stays below ~2 m/s^2."""
         g, rng = self.ag, self.rng
         v = float(g.v[i])
-        if g.mode[i] != 0 or g.s[i] < g.ps0[i] + g.pl[i] or v < 3.0 or (g.turn[i] > 0 and not for_turn):
+        if g.mode[i] != 0 or g.s[i] < g.ps0[i] + g.pl[i] or v < (1.5 if for_turn else 3.0) or (g.turn[i] > 0 and not for_turn):
             return False
         L = max(v * rng.uniform(3.2, 5.5), 15.0)
         room = (g.sj[i] + g.rst[i] - g.s[i] - 3.0) if for_turn else (g.sj[i] - g.s[i] - 12.0)
@@ -1502,33 +1507,27 @@ class _SceneSimulator:
         finally:
             g.alive[i] = alive_i
 
-    def _tcount(self, key, i):
-        d = getattr(self, "_tc", None)
-        if d is not None and self.t >= self.cfg.warmup_s:
-            k = (key, int(self.ag.cls[i]), i == 0)
-            d[k] = d.get(k, 0) + 1
-
     def _decide_turn(self, i: int) -> None:
+        """Turn right, left or go straight at the next junction (a turn then waits for the lane it needs,
+        see _events). Traffic keeps to the wider streets: turning into a narrower street is less
+        likely, into a wider one more (the ego, like the nuScenes car, mostly keeps to main roads).
+        Buses and trucks swing wide: a right turn into the inner exit lane, starting before the line."""
         g, rng, r, rc = self.ag, self.rng, self.roads, self.cfg.regimes
         a, k, m = int(g.ax[i]), int(g.st[i]), int(g.jn[i])
-        p = rc.p_turn_ego if i == 0 else rc.p_turn
-        u = rng.random()
-        want = 1 if u < p / 2 else (2 if u < p else -1)
-        if g.cls[i] == _BIC and want == 2:
-            want = 1
-        if want < 0 or self.highway:
-            self._tcount("nowant", i)
-            g.turn[i] = -1
-            return
         b = 1 - a
         nl_a, nl_b = int(r.nl[a][k]), int(r.nl[b][m])
-        req = nl_a - 1 if want == 1 else 0
-        if g.lane[i] != req and g.cls[i] != _BIC:
-            if not (g.sj[i] - g.s[i] > 40.0 and self._try_lane_change(i, req, for_turn=True)):
-                self._tcount("lanefail", i)
-                g.turn[i] = -1
-                return
-        nlane = nl_b - 1 if want == 1 else 0
+        p = rc.p_turn_ego if i == 0 else rc.p_turn
+        if nl_b != nl_a:
+            p *= (0.35 if i == 0 else 0.6) if nl_b < nl_a else 1.4
+        u = rng.random()
+        want = 1 if u < min(p, 1.0) / 2 else (2 if u < min(p, 1.0) else -1)
+        if g.cls[i] == _BIC and want == 2 and rng.random() < 0.5:
+            want = 1  # (cyclists turn left less often)
+        if want < 0 or self.highway:
+            g.turn[i] = -1
+            return
+        long_ = g.rmin[i] > 6.0  # buses, trucks: wide right turns into the inner exit lane
+        nlane = (0 if long_ else nl_b - 1) if want == 1 else 0
         dnew = self._vehicle_lane_d(i, b, m, nlane)
         hw_b = float(r.hw[b][m])
         r_sl = -(hw_b + 2.5)
@@ -1538,13 +1537,16 @@ class _SceneSimulator:
         else:
             rend = abs(dnew)
             R = rng.uniform(max(g.rmin[i], hw_b + abs(dnew)), max(g.rmin[i], hw_b + abs(dnew)) + 4.0)
-        rst = max(rend - R, r_sl + 0.3)
+        # the arc starts past the stop line; a long vehicle may start it up to 4 m before the line
+        # (it swings out: its front is still behind the line when it stops there)
+        rst_min = r_sl + 0.3 - (min(4.0, max(0.0, float(g.rmin[i]) + 0.3 - (rend - r_sl - 0.3))) if long_ else 0.0)
+        rst = max(rend - R, rst_min)
         R = rend - rst
         if R < g.rmin[i]:
-            self._tcount("rmin", i)
             g.turn[i] = -1
             return
-        alat = rng.uniform(1.5, 2.5)
+        g.tlane[i] = -1 if g.cls[i] == _BIC else (nl_a - 1 if want == 1 else 0)
+        alat = rng.uniform(1.8, 3.0)
         g.turn[i] = want
         g.tkind[i] = 1 if rng.random() < rc.p_turn_accel else 0
         g.rst[i], g.rend[i], g.dnew[i], g.nlane[i] = rst, rend, dnew, nlane
@@ -1554,7 +1556,7 @@ class _SceneSimulator:
         g.tbrk[i] = False
 
     def _turn_blocked(self, i: int) -> bool:
-        """Exit lane occupied near the junction (conflicts inside the box: see _admission)."""
+        """Exit lane occupied near the junction (traffic in the box is the admission's business)."""
         g = self.ag
         a = int(g.ax[i])
         # exit point of the turn and exit direction
@@ -1573,8 +1575,6 @@ class _SceneSimulator:
         vj = g.vx[idx] * eux + g.vy[idx] * euy
         hit = (np.abs(lat) < 0.5 * (g.w[i] + g.w[idx]) + 0.2) & (f + 0.5 * g.l[idx] > -0.5 * g.l[i] - 1.0) \
             & (f - 0.5 * g.l[idx] < 0.5 * g.l[i] + 4.0 + 2.0 * np.maximum(vj, 0.0)) & (vj < 3.0)
-        if hit.any(): self._tcount("H:exit", i)
-        else: self._tcount("H:free", i)
         return bool(hit.any())
 
     def _start_turn(self, i: int) -> None:
@@ -1602,7 +1602,6 @@ class _SceneSimulator:
 
         sol: tuple[float, float] | None = None
         if D < 1.0:
-            self._tcount("D<1", i)
             g.turn[i] = -1
             return
         if g.tkind[i] == 0 and v0 > 1.0 and feasible(D / (c1 * v0), 0.0):
@@ -1630,8 +1629,7 @@ class _SceneSimulator:
         if sol is None and v0 > 1.0 and feasible(D / (c1 * v0), 0.0):
             sol = (D / (c1 * v0), 0.0)
         if sol is None:
-            if D < 1.3 * rmin + 1.0 or v0 > 2.5:
-                self._tcount("noroom", i)
+            if D < rmin + 0.5 or v0 > 2.5:
                 g.turn[i] = -1  # no room left: go straight
             return  # else try again a little further on, faster
         T, at = sol
@@ -1653,7 +1651,6 @@ class _SceneSimulator:
         g.ndr[i] = nux if a == 1 else nuy
         g.reg[i] = TURN if abs(at) < 0.3 else TURN_ACCEL
         g.rend_t[i] = _INF
-        self._tcount("TURNED", i)
 
     def _end_turn(self, i: int) -> None:
         g, r = self.ag, self.roads
@@ -1804,7 +1801,7 @@ class _SceneSimulator:
     def _ped_wait_or_cross(self, i: int, axis: int, i1: int, j0: int) -> None:
         g = self.ag
         g.wi[i], g.wj[i] = i1, j0
-        if bool(self.roads.green(np.array(axis), np.array(i1), np.array(j0), self.t)):
+        if bool(self.roads.green(axis, i1, j0)):
             g.reg[i] = CROSS
             g.wait[i] = -1
         else:
@@ -1878,7 +1875,7 @@ class _SceneSimulator:
         e_pe = 0.5 * (lo * sind + wo * acos)  # half extent of the obstacle across my heading
         e_al = 0.5 * (lo * acos + wo * sind)  # and along it
         # cars squeeze past bicycles riding at the lane edge
-        tol = np.where(g.cls[o] == _BIC, 0.1, 0.0)
+        tol = np.where(g.cls[o] == _BIC, 0.28, 0.0)
         md = mode[di]
         inc = np.abs(la) < 0.5 * g.w[D][di] + e_pe - tol
         # turning vehicles leave oncoming lane traffic to yield to them
@@ -1897,11 +1894,6 @@ class _SceneSimulator:
             gmin[q] = gap[first]
             ol = o[first]
             vlead[q] = g.vx[ol] * cdi[first] + g.vy[ol] * sdi[first]
-        if getattr(self, "_dbg", None) is not None:
-            lid = np.full(nD, -1, dtype=np.int64)
-            if len(di):
-                lid[q] = ol
-            self._lid = lid
         sq = np.sqrt(amax * bcomf)
         thead, s0 = g.thead[D], g.s0[D]
         # IDM interaction: a_max (1 - (s*/gap)^2), s* = s0 + max(0, v T + v dv / (2 sqrt(a b)))
@@ -1948,20 +1940,20 @@ class _SceneSimulator:
             force_tab = np.zeros(nk, dtype=bool)
             force_tab[jk[forcing]] = True
             courtesy = ~sig & ~minor & force_tab[jx]
-            g.ywait[Di] = np.where(minor & (vL < 0.3) & (rel > -hwc - 4.0 - 0.5 * lD), g.ywait[Di] + self.ctrl_dt, 0.0)
+            # time waited at the line (minor street, or a red light)
+            g.ywait[Di] = np.where((vL < 0.3) & (rel > -hwc - 4.0 - 0.5 * lD), g.ywait[Di] + self.ctrl_dt, 0.0)
             clear = g.jclear[Di]
-            tau = np.mod(t + g.joff[Di], g.jcyc[Di])
-            green = np.where(sig, (tau >= g.jgs[Di]) & (tau < g.jge[Di]), ~courtesy)
+            n0 = len(r.pos[0])
+            green = np.where(sig, r.phase[jk // 2 // n0, jk // 2 % n0] == 2 * (jk % 2), ~courtesy)
+            # right turn on red after a full stop where allowed (admission treats it like a minor street)
+            green |= sig & r.rtor[jk // 2 // n0, jk // 2 % n0] & (g.turn[Di] == 1) & (g.ywait[Di] >= 1.5) & clear
             front = rel + 0.5 * g.l[Di]
             dist = r_sl - front
-            can_stop = vL * vL / (2.0 * np.maximum(dist, 0.05)) < 4.5
+            # (at a light turning amber, drivers go on when stopping would need more than ~3 m/s^2)
+            can_stop = vL * vL / (2.0 * np.maximum(dist, 0.05)) < np.where(sig & ~green, 3.0, 4.5)
             # do not enter a junction whose exit is blocked by a (nearly) stopped leader
             exit_blocked = has[L] & (vlead[L] < 1.5) & (gmin[L] < (hwc - rel) + g.l[Di] + 3.0) & (g.turn[Di] <= 0)
             need = (~green | ~clear | exit_blocked) & (dist > -0.3) & can_stop & (rel > -120.0)
-            if getattr(self, "_dbg", None) is not None:
-                why = np.zeros(nD, dtype=np.int8)
-                why[L] = np.where(~need, 0, np.where(sig & ~green, 1, np.where(~clear & minor, 2, np.where(~sig & ~green, 5, np.where(~clear, 3, 4)))))
-                self._why = why
             g.enter_ok[Di] = green & clear
             if need.any():
                 q = L[need]
@@ -1989,7 +1981,10 @@ class _SceneSimulator:
                 dj = g.sj[Dq] - g.s[Dq]
                 hwq = hwc[lt]
                 vO = g.v[O][None, :]
-                opp = (qc < -0.7) & (g.kind[O] == _KIND_DRIVER)[None, :] & (vO > 0.5)
+                # (not those stopping at their red light: still before their line, not let in)
+                Oline = -(g.jhw[O] + 2.5) - (g.s[O] - g.sj[O] + 0.5 * g.l[O])
+                stopping = (g.mode[O] == 0) & ~g.enter_ok[O] & (Oline > 0.0) & (g.jk[O] // 2 == (g.jk[Dq] // 2)[:, None])
+                opp = (qc < -0.7) & (g.kind[O] == _KIND_DRIVER)[None, :] & (vO > 0.5) & ~stopping
                 left = (ql > 0.5) & (ql < 2.0 * hwq[:, None] + 2.0)
                 ahead = (qf > dj[:, None] - hwq[:, None] + 2.0) & (qf < dj[:, None] + hwq[:, None] + 4.0 * vO + 10.0)
                 conflict = np.any(opp & left & ahead, axis=1)
@@ -2009,20 +2004,16 @@ class _SceneSimulator:
         a_cons = np.minimum(np.minimum(a_int, a_sl), np.minimum(a_ta, a_lt))
         acmd = _clip(np.minimum(a_free, a_cons), -g.bmax[D], amax)
         g.acmd[D] = acmd
-        if getattr(self, "_dbg", None) is not None:
-            why = getattr(self, "_why", None)
-            if why is None or len(why) != nD:
-                why = np.zeros(nD, dtype=np.int8)
-            self._why = None
-            self._dbg.append((t, D.copy(), v.copy(), a_free.copy(), a_int.copy(), a_sl.copy(), a_ta.copy(), a_lt.copy(), why.copy(),
-                              g.reg[D].copy(), g.mode[D].copy(), g.cls[D].copy(), g.x[D].copy(), g.y[D].copy(), g.gid[D].copy(), g.turn[D].copy(), g.hold[D].copy(), self._lid.copy(), g.label[D].copy(), g.kind.copy(),
-                              dict(busy_src=getattr(self,'_busy_src',None), rel=(g.s[D]-g.sj[D]).copy(), jk=g.jk[D].copy(), jx=g.jx[D].copy(), minor=g.jminor[D].copy(), sig=g.jsig[D].copy(), yw=g.ywait[D].copy(), jhw=g.jhw[D].copy(), jn=g.jn[D].copy(), ax=g.ax[D].copy(), dr=g.dr[D].copy(), ltc=g.ltc[D].copy())))
         # ---- recorded labels
         binding = a_cons < a_free - 0.3
         queue = has & (a_int <= a_cons) & (vlead < 4.0) & (v < 6.0)
-        over = binding & (mode == 0) & (reg != LANE_CHANGE)
+        # (a lane change keeps its label unless it is held up to a crawl)
+        over = binding & (mode == 0) & ((reg != LANE_CHANGE) | (v < 2.0))
+        a_now = g.a[D]
+        # cruising intent, but clearly speeding up (e.g. setting off) or slowing down
+        free_lbl = np.where(reg == CRUISE, np.where(a_now > 0.5, ACCELERATE, np.where(a_now < -0.5, BRAKE, CRUISE)), reg)
         lbl = np.where(over & (v < 0.2), STOPPED,
-                       np.where(over & queue, STOP_AND_GO, np.where(over & (acmd < -0.5), BRAKE, reg)))
+                       np.where(over & queue, STOP_AND_GO, np.where(over & (acmd < -0.5), BRAKE, free_lbl)))
         # turns: constant speed (CTRV-like) unless planned or forced to change speed (CTRA-like)
         lbl = np.where(mode == 1, np.where((np.abs(g.aa[D]) < 0.3) & (np.abs(g.a[D]) < 0.4), TURN, TURN_ACCEL), lbl)
         g.label[D] = lbl
@@ -2146,6 +2137,28 @@ class _SceneSimulator:
                 buf[:, n] = (g.lam[i], g.x[i], g.y[i], g.tx[i], g.ty[i], g.label[i])
                 self.tow_len[gid] = n + 1
 
+    def _signals(self) -> None:
+        """Detector calls and extensions per junction approach, then the signal phase update."""
+        g, r = self.ag, self.roads
+        n1, n0 = r.phase.shape
+        call = np.zeros((n1, n0, 2), dtype=bool)
+        ext = np.zeros((n1, n0, 2), dtype=bool)
+        L = _nz(g.alive & (g.kind == _KIND_DRIVER) & (g.mode == 0) & (g.jn >= 0))
+        if len(L):
+            key, axis = g.jk[L] // 2, g.jk[L] % 2
+            v = g.v[L]
+            dist = -(g.jhw[L] + 2.5) - (g.s[L] - g.sj[L] + 0.5 * g.l[L])
+            # detection up to 90 m before the line; the green is extended for traffic due within
+            # ~3 s or waiting at the line
+            c = (dist > -0.5) & (dist < 90.0)
+            e = (dist > -0.5) & ((dist < 3.0 * v + 2.0) | (dist < 4.0))
+            call[key[c] // n0, key[c] % n0, axis[c]] = True
+            ext[key[e] // n0, key[e] % n0, axis[e]] = True
+        P = _nz(g.alive & (g.kind == _KIND_PED) & (g.wait >= 0))
+        if len(P):
+            call[g.wi[P], g.wj[P], g.wait[P].astype(np.int64)] = True
+        r.update_signals(self.t, call, ext)
+
     def _admission(self) -> None:
         """May vehicles approaching a stop line enter the junction box now (``jclear``)?
 
@@ -2193,23 +2206,24 @@ class _SceneSimulator:
             rel_star = np.where(aC == 0, dN * d_me, -dN * d_me)
             cleared = (mvC[:, None] == 0) & (mvN[None, :] == 0) & ~same_axis & ~turningN[None, :] \
                 & (rearN[None, :] > rel_star + 0.5 * g.w[C][:, None] + 0.5)
-            # an oncoming left turn waits for me (ltc) until it actually turns
-            yields = (relation == 0) & (mvN == 2)[None, :] & ~turningN[None, :]
+            # an oncoming left turn waits for me (ltc) until it actually turns; and my own left turn
+            # enters the box and waits for oncoming traffic at its turn start (ltc), completing the
+            # turn when the oncoming traffic stops (at the end of the green)
+            yields = (relation == 0) & (((mvN == 2)[None, :] & ~turningN[None, :]) | (mvC == 2)[:, None])
             blk = conf & committed[None, :] & ~cleared & ~yields
-            prio = (g.jminor[C] & (g.ywait[C] < 6.0))[:, None] & ~same_axis
+            n0 = len(r.pos[0])
+            kc = g.jk[C] // 2
+            red_turn = g.jsig[C] & (g.turn[C] == 1) & r.rtor[kc // n0, kc % n0] & (r.phase[kc // n0, kc % n0] != 2 * (g.jk[C] % 2))
+            prio = ((g.jminor[C] & (g.ywait[C] < 6.0)) | red_turn)[:, None] & ~same_axis
             t_arr = (-hwN - 1.0 - (relN + 0.5 * lN)) / np.maximum(vN, 0.1)
-            t_c = np.where(mvC == 1, _EXP_get('tcr', 3.5), _EXP_get('tcs', 4.5))[:, None]
-            # major-street traffic due within the critical gap, or waiting at its line to go
+            t_c = np.where(mvC == 1, 3.5, 4.5)[:, None]
+            # major-street traffic due within the critical gap, or waiting at its line to go (unless
+            # it is itself held: a left turn waiting for oncoming traffic, a blocked exit)
+            go = ~g.ltc[N] & ~g.hold[N]
             arriving = ~committed[None, :] & (((vN > 1.5) & (t_arr > -1.0))[None, :] & (t_arr[None, :] < t_c)
-                                              | ((vN <= 1.5) & (distN < 3.0) & (distN > -0.3))[None, :])
+                                              | ((vN <= 1.5) & (distN < 3.0) & (distN > -0.3) & go)[None, :])
             blk |= conf & prio & arriving
             block = blk.any(axis=1)
-            if getattr(self, "_adm", None) is not None and self.t >= self.cfg.warmup_s:
-                for ci, nj in zip(*np.nonzero(blk)):
-                    self._adm.append((self.t, int(g.gid[C[ci]]), int(mvC[ci]), int(g.gid[N[nj]]), int(relation[ci, nj] if relation.ndim==2 else 0), int(mvN[nj]),
-                                      bool(committed[nj]), bool(turningN[nj]), float(distN[nj]), float(vN[nj]), float(rearN[nj]), float(hwN[nj]), bool(in_box[nj]), int(g.cls[N[nj]]), float(g.glead[N[nj]]), float(g.vlead[N[nj]]), bool(g.jsig[C[ci]]), bool(g.jminor[C[ci]]), bool(g.jminor[N[nj]]), float(g.ywait[N[nj]]),
-                                      bool(((self.t + g.joff[C[ci]]) % g.jcyc[C[ci]] >= g.jgs[C[ci]]) & ((self.t + g.joff[C[ci]]) % g.jcyc[C[ci]] < g.jge[C[ci]])),
-                                      bool(((self.t + g.joff[N[nj]]) % g.jcyc[N[nj]] >= g.jgs[N[nj]]) & ((self.t + g.joff[N[nj]]) % g.jcyc[N[nj]] < g.jge[N[nj]])), int(g.jk[C[ci]]), int(g.jk[N[nj]])))
         # towed trailers still inside the box, across my path
         T = _nz(g.alive & (g.kind == _KIND_TOWED))
         if len(T):
@@ -2269,17 +2283,25 @@ class _SceneSimulator:
             g.sgp[to2] = 2
             g.sgt[to2] = t + rng.uniform(1.0, 3.0, size=int(to2.sum()))
             g.sgp[to0] = 0
+        self._signals()
         self._admission()
         # turn decisions and starts
         lane_drv = drv & (g.mode == 0) & (g.jn >= 0)
         rel = g.s - g.sj
-        dec = lane_drv & (g.turn == 0) & (rel > -(30.0 + 2.5 * v))
+        dec = lane_drv & (g.turn == 0) & (rel > -(45.0 + 3.5 * v))
         for i in _nz(dec):
             if rel[i] < -8.0:
                 self._decide_turn(int(i))
             else:
-                self._tcount("tooclose", i)
                 g.turn[i] = -1
+        # a turn needs the outer (right) or inner (left) lane: change lanes when there is a gap, or
+        # give up and go straight when too close
+        pend = lane_drv & (g.turn > 0) & (g.tlane >= 0) & (g.lane != g.tlane)
+        for i in _nz(pend):
+            if g.sj[i] + g.rst[i] - g.s[i] - 3.0 < max(3.2 * float(g.v[i]), 15.0):
+                g.turn[i] = -1
+            elif g.reg[i] != LANE_CHANGE:
+                self._try_lane_change(int(i), int(g.lane[i]) + (1 if g.tlane[i] > g.lane[i] else -1), for_turn=True)
         # about to turn: hold at the turn start while the exit is blocked or cross traffic is in the box
         near = lane_drv & (g.turn > 0) & (rel >= g.rst - 5.0 - 1.5 * v)
         g.hold[drv & ~near] = False
@@ -2289,13 +2311,14 @@ class _SceneSimulator:
             g.hold[i] = self._turn_blocked(int(i))
         # missed the turn start (held up): go straight; the window covers one decision period
         late = g.rst + 2.0 + v * self.slow_dt
-        for i in _nz(near & (rel > late)): self._tcount("late", i)
         g.turn[near & (rel > late)] = -1
         trig = near & ~g.hold & ~g.ltc & (rel >= g.rst) & (rel <= late) & (g.s >= g.ps0 + g.pl)
         for i in _nz(trig):
             a_, m_ = int(g.ax[i]), int(g.jn[i])
             r_sl = -(r.hw[1 - a_][m_] + 2.5)
-            if rel[i] < r_sl + 1.0 and not g.enter_ok[i]:
+            # not into the box against the light or a conflict; once past the line (e.g. a left turn
+            # that waited inside the box for the oncoming traffic) the turn is completed regardless
+            if rel[i] + 0.5 * g.l[i] < r_sl + 0.3 and not g.enter_ok[i]:
                 continue
             self._start_turn(int(i))
         passed = lane_drv & (g.turn <= 0) & (rel > 0)
@@ -2303,7 +2326,6 @@ class _SceneSimulator:
             for i in _nz(passed):
                 a_ = int(g.ax[i])
                 if rel[i] > r.hw[1 - a_][g.jn[i]] + 2.0 + 0.5 * g.l[i] + g.tail[i]:
-                    self._tcount("STRAIGHT", i)
                     self._set_junction(int(i), int(g.jn[i]) + (1 if g.dr[i] > 0 else -1))
         # pedestrians: corners, crossings, waiting for green
         ped = alive & (g.kind == _KIND_PED)
@@ -2314,7 +2336,7 @@ class _SceneSimulator:
             self._ped_end_cross(int(i))
         wt = _nz(ped & (g.wait >= 0))
         if len(wt):
-            ok = r.green(g.wait[wt].astype(np.int64), g.wi[wt], g.wj[wt], t)
+            ok = r.green(g.wait[wt].astype(np.int64), g.wi[wt], g.wj[wt])
             go = wt[ok]
             g.reg[go] = CROSS
             g.wait[go] = -1
@@ -2324,9 +2346,12 @@ class _SceneSimulator:
     def run(self) -> SceneSim:
         cfg, rng, g, r = self.cfg, self.rng, self.ag, self.roads
         dt = self.dt
-        # ---- ego on an axis-0 street near the origin, mid-block
+        # ---- ego on an axis-0 street near the origin, mid-block; like the nuScenes car it mostly
+        # drives the main streets: the widest of the nearest three
         a = 0
-        k = int(np.argmin(np.abs(r.pos[0])))
+        near = np.argsort(np.abs(r.pos[0]))[:3]
+        near = near[np.abs(r.pos[0][near]) < 120.0]
+        k = int(near[np.argmax(r.nl[0][near])])
         cp = r.pos[1]
         if self.highway:
             z = 0.0
@@ -2534,6 +2559,72 @@ def simulate_scene(cfg: WorldConfig, index: int) -> SceneSim:
 def simulate_world(cfg: WorldConfig) -> list[SceneSim]:
     """All ``cfg.n_scenes`` scenes, in order."""
     return [simulate_scene(cfg, i) for i in range(cfg.n_scenes)]
+
+
+STATIONARY_SPEED = 0.2
+"""Speed (m/s) below which a moving vehicle counts as stationary in ``world_report``."""
+
+
+def world_report(scenes: list[SceneSim], radius_m: float = 50.0) -> dict:
+    """Driving statistics of a simulated world, to compare with nuScenes.
+
+    "Moving vehicles" are the samples (every sweep) of vehicles (not pedestrians) within ``radius_m``
+    of the ego box centre that are not parked at that sweep (queued and stopped vehicles included).
+    Returns::
+
+        {"scenes": [{"name", "scene_type", "ego_distance_m", "vehicle_speed_mean",
+                     "stationary_share", "n_samples"}, ...],
+         "by_type": {key: {"n_scenes", "ego_distance_m": [...], "ego_distance_median_m",
+                           "vehicle_speed_mean", "stationary_share", "regime_share": {regime: share},
+                           "turn_share_by_class": {class: share}, "n_samples"}}}
+
+    with ``key`` a scene type, ``"urban+suburb"`` or ``"all"``. ``ego_distance_m`` is the path length
+    of the ego pose (rear axle); speeds and shares pool the samples of the scenes of that key;
+    ``stationary_share`` is the share of samples below STATIONARY_SPEED; ``regime_share`` sums to 1
+    over REGIMES; ``turn_share_by_class`` is each class's share of its samples in turn/turn_accel."""
+    per: list[tuple[SceneSim, float, np.ndarray, np.ndarray, np.ndarray]] = []
+    for sc in scenes:
+        e = sc.ego_pose[:, :2, 3] + EGO_REAR_AXLE_TO_CENTRE * sc.ego_pose[:, :2, 0]
+        dist = float(np.sum(np.linalg.norm(np.diff(sc.ego_pose[:, :2, 3], axis=0), axis=1)))
+        d = np.hypot(sc.boxes[..., 0] - e[None, :, 0], sc.boxes[..., 1] - e[None, :, 1])
+        veh = (sc.agent_label != _PED)[:, None]
+        with np.errstate(invalid="ignore"):
+            m = sc.alive & veh & (d < radius_m) & (sc.regime != PARKED)
+        speed = np.linalg.norm(sc.velocity, axis=-1)[m]
+        label = np.broadcast_to(sc.agent_label[:, None], m.shape)[m]
+        per.append((sc, dist, speed, sc.regime[m].astype(np.int64), label))
+
+    def summary(rows) -> dict:
+        speed = np.concatenate([r[2] for r in rows]) if rows else np.zeros(0)
+        reg = np.concatenate([r[3] for r in rows]) if rows else np.zeros(0, dtype=np.int64)
+        lab = np.concatenate([r[4] for r in rows]) if rows else np.zeros(0, dtype=np.int64)
+        n = len(speed)
+        counts = np.bincount(reg, minlength=len(REGIMES))
+        turning = (reg == TURN) | (reg == TURN_ACCEL)
+        dists = [r[1] for r in rows]
+        return {
+            "n_scenes": len(rows),
+            "ego_distance_m": dists,
+            "ego_distance_median_m": float(np.median(dists)) if dists else math.nan,
+            "vehicle_speed_mean": float(speed.mean()) if n else math.nan,
+            "stationary_share": float(np.mean(speed < STATIONARY_SPEED)) if n else math.nan,
+            "regime_share": {name: float(counts[i]) / max(n, 1) for i, name in enumerate(REGIMES)},
+            "turn_share_by_class": {TRACKING_CLASSES[c]: float(np.mean(turning[lab == c]))
+                                    for c in range(_NCLS) if c != _PED and np.any(lab == c)},
+            "n_samples": n,
+        }
+
+    groups = {t: [r for r in per if r[0].scene_type == t] for t in SCENE_TYPES}
+    by_type = {t: summary(rows) for t, rows in groups.items() if rows}
+    by_type["urban+suburb"] = summary(groups["urban"] + groups["suburb"])
+    by_type["all"] = summary(per)
+    return {
+        "scenes": [{"name": sc.name, "scene_type": sc.scene_type, "ego_distance_m": dist,
+                    "vehicle_speed_mean": float(sp.mean()) if len(sp) else math.nan,
+                    "stationary_share": float(np.mean(sp < STATIONARY_SPEED)) if len(sp) else math.nan,
+                    "n_samples": len(sp)} for sc, dist, sp, _, _ in per],
+        "by_type": by_type,
+    }
 
 
 def regime_shares(scenes: list[SceneSim]) -> dict[str, float]:
