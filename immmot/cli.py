@@ -165,27 +165,66 @@ def _report_speed(stats) -> str:
 @app.command()
 @user_errors
 def track(
-    dataroot: Annotated[Path, typer.Option(help="nuScenes dataroot.")],
-    detections: Annotated[Path, typer.Option(help="Detection results JSON (nuScenes format).")],
-    out: Annotated[Path, typer.Option(help="Tracking results JSON to write.")],
+    dataroot: Annotated[Optional[Path], typer.Option(help="nuScenes dataroot.")] = None,
+    detections: Annotated[Optional[Path], typer.Option(
+        help="Detection results JSON (nuScenes format; for --av2-log keyed by timestamp).")] = None,
+    out: Annotated[Optional[Path], typer.Option(
+        help="Tracking results to write: a JSON file (nuScenes, AV2) or a folder (KITTI).")] = None,
     version: Annotated[str, typer.Option(help="Dataset version folder.")] = "v1.0-synth",
     split: Annotated[str, typer.Option(help="Split to track.")] = "synth_val",
-    config: Annotated[Optional[Path], typer.Option(help="Tracker config (YAML).")] = TRACKER_CONFIG,
+    config: Annotated[Optional[Path], typer.Option(help="Tracker config (YAML).")] = None,
     set_: SetOpt = None,
-    evaluate_: Annotated[bool, typer.Option("--eval", help="Evaluate the results with the devkit afterwards.")] = False,
+    evaluate_: Annotated[bool, typer.Option("--eval", help="Evaluate the results afterwards.")] = False,
     rrd: RrdOpt = None,
     connect: ConnectOpt = None,
     no_points: NoPointsOpt = False,
     no_ghosts: NoGhostsOpt = False,
+    sweeps: Annotated[int, typer.Option(help="nuScenes: accumulate N non-key sweeps into each point cloud.")] = 0,
+    av2_log: Annotated[Optional[Path], typer.Option(help="Argoverse 2 sensor log folder (instead of --dataroot).")] = None,
+    simulate_detections: Annotated[bool, typer.Option(
+        help="AV2: detections from the simulated detector applied to the log's ground truth.")] = False,
+    kitti_detections: Annotated[Optional[Path], typer.Option(
+        help="KITTI: root holding pointrcnn_<Class>_<split>/<seq>.txt (instead of --dataroot).")] = None,
+    kitti_calib: Annotated[Optional[Path], typer.Option(help="KITTI: folder of <seq>.txt calibration files.")] = None,
+    kitti_labels: Annotated[Optional[Path], typer.Option(help="KITTI: folder of <seq>.txt label files (for --eval).")] = None,
+    seqs: Annotated[Optional[str], typer.Option(help="KITTI: comma-separated sequences (default: all found).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of --simulate-detections.")] = 0,
     force: Annotated[bool, typer.Option(help="Overwrite existing outputs.")] = False,
 ) -> None:
-    """Track a nuScenes split: detections in, tracking results JSON out (and a Rerun recording)."""
+    """Track a source (nuScenes dataroot, Argoverse 2 log or KITTI detection files): tracks, recording, metrics."""
+    from immmot.errors import InputError
     from viewer.cli_support import make_sink, needs_points, recording_summary
 
+    sources = [n for n, v in (("--dataroot", dataroot), ("--av2-log", av2_log), ("--kitti-detections", kitti_detections))
+               if v is not None]
+    if len(sources) != 1:
+        raise InputError("give exactly one source: --dataroot, --av2-log or --kitti-detections"
+                         + (f" (got {', '.join(sources)})" if sources else ""))
+    if out is None:
+        raise InputError("--out is required")
+    overrides = list(set_ or [])
     _check_new_output(out, force)
+    if av2_log is not None:
+        from immmot.data.av2_source import track_av2
+
+        track_av2(av2_log, out, detections=detections, simulate=simulate_detections, config=config,
+                  overrides=overrides, rrd=rrd, connect=connect, points=not no_points, ghosts=not no_ghosts,
+                  evaluate=evaluate_, seed=seed, force=force, echo=typer.echo)
+        return
+    if kitti_detections is not None:
+        from immmot.data.kitti_source import track_kitti
+
+        track_kitti(kitti_detections, out, calib=kitti_calib, labels=kitti_labels, split=split,
+                    seqs=[s.strip() for s in seqs.split(",") if s.strip()] if seqs else None, config=config,
+                    overrides=overrides, rrd=rrd, connect=connect, ghosts=not no_ghosts, evaluate=evaluate_,
+                    force=force, echo=typer.echo)
+        return
+    if detections is None:
+        raise InputError("--detections is required with --dataroot")
+    config = config or TRACKER_CONFIG
     sink = make_sink(rrd, connect=connect, points=not no_points, ghosts=not no_ghosts, force=force)
-    stats, _ = track_nuscenes(dataroot, version, split, detections, config, list(set_ or []), out, force=force,
-                              sinks=[sink] if sink else [], load_points=needs_points(sink))
+    stats, _ = track_nuscenes(dataroot, version, split, detections, config, overrides, out, force=force,
+                              sinks=[sink] if sink else [], load_points=needs_points(sink), sweeps=sweeps)
     typer.echo(f"wrote {out}")
     typer.echo(_report_speed(stats))
     if sink:
