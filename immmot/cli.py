@@ -131,6 +131,7 @@ def track_nuscenes(dataroot: Path, version: str, split: str, detections: Path, c
     """Load, track and write results; returns (RunStats, LoadStats). Used by ``track`` and ``demo``."""
     from immmot.config import load_tracker_config
     from immmot.data.nuscenes_reader import iter_frames, load_tables
+    from immmot.data.prefetch import prefetch
     from immmot.data.results_io import load_detections
     from immmot.evaluate import split_sample_tokens
     from immmot.run import Progress, ResultsSink, run_tracker
@@ -145,7 +146,9 @@ def track_nuscenes(dataroot: Path, version: str, split: str, detections: Path, c
         typer.echo(f"warning: {detections}: {len(missing)} of {len(split_tokens)} samples of split {split} have no "
                    f"detections (first: {missing[0]}); they are tracked as empty frames", err=True)
     results = ResultsSink()
-    frames = iter_frames(dataroot, version, split, dets, load_points=load_points, sweeps=sweeps)
+    # point clouds are read a few frames ahead on a thread (I/O and numpy release the GIL)
+    frames = prefetch(iter_frames(dataroot, version, split, dets, load_points=load_points, sweeps=sweeps),
+                      depth=4 if load_points else 0)
     progress = Progress(len(split_tokens), enabled=None if not quiet else False)
     stats = run_tracker(frames, cfg, [results, *(sinks or [])], progress=progress)
     meta = {"use_lidar": True, "use_camera": False, "use_radar": False, "use_map": False, "use_external": False,
@@ -187,6 +190,8 @@ def track(
         help="KITTI: root holding pointrcnn_<Class>_<split>/<seq>.txt (instead of --dataroot).")] = None,
     kitti_calib: Annotated[Optional[Path], typer.Option(help="KITTI: folder of <seq>.txt calibration files.")] = None,
     kitti_labels: Annotated[Optional[Path], typer.Option(help="KITTI: folder of <seq>.txt label files (for --eval).")] = None,
+    kitti_classes: Annotated[Optional[str], typer.Option(
+        help="KITTI: comma-separated classes to track, of Car,Pedestrian,Cyclist (default: all whose folders exist).")] = None,
     seqs: Annotated[Optional[str], typer.Option(help="KITTI: comma-separated sequences (default: all found).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of --simulate-detections.")] = 0,
     force: Annotated[bool, typer.Option(help="Overwrite existing outputs.")] = False,
@@ -216,6 +221,7 @@ def track(
 
         track_kitti(kitti_detections, out, calib=kitti_calib, labels=kitti_labels, split=split,
                     seqs=[s.strip() for s in seqs.split(",") if s.strip()] if seqs else None, config=config,
+                    classes=[c.strip() for c in kitti_classes.split(",") if c.strip()] if kitti_classes else None,
                     overrides=overrides, rrd=rrd, connect=connect, ghosts=not no_ghosts, evaluate=evaluate_,
                     force=force, echo=typer.echo)
         return

@@ -44,6 +44,7 @@ from typing import IO, Any, Iterable, Mapping
 import numpy as np
 
 from immmot.classes import CLASS_INDEX, TRACKING_CLASSES
+from immmot.data.json_stream import stream_results
 from immmot.errors import InputError
 from immmot.geometry_pose import quat_to_yaw, yaw_to_quat
 from immmot.frames import BOX_DIM, Detections
@@ -471,26 +472,21 @@ def load_detections(path: str | os.PathLike, *, valid_tokens: set[str] | None = 
     """Read a nuScenes detection-results JSON into per-sample :class:`Detections` (tracking classes only)."""
     t0 = time.perf_counter()
     p = Path(path)
-    data = read_json(p)
-    parse_seconds = time.perf_counter() - t0
-    if not isinstance(data, dict):
-        raise InputError(f"{p}: top level must be an object with a 'results' field, got {type(data).__name__}")
-    if "results" not in data:
-        raise InputError(f"{p}: missing 'results' (keys: {', '.join(map(str, list(data)[:5])) or 'none'})")
-    results = data.pop("results")
-    del data
-    if not isinstance(results, dict):
-        raise InputError(f"{p}: 'results' must map sample tokens to lists of records, got {type(results).__name__}")
-    if valid_tokens is not None:
-        unknown = [t for t in results if t not in valid_tokens]
-        if unknown:
-            raise InputError(f"{p}: {len(unknown)} sample tokens are not in the dataset/split "
-                             f"(first: {', '.join(unknown[:3])})")
-    stats = LoadStats(path=p, parse_seconds=parse_seconds)
+    # streamed one sample at a time (immmot.data.json_stream): memory is one block of text plus
+    # one sample's records plus the numpy arrays kept, not ~10x the file in Python objects
+    samples, _top = stream_results(p)
+    stats = LoadStats(path=p)
     out: dict[str, Detections] = {}
-    for token in list(results):
-        records = results.pop(token)  # free the Python records of each sample once converted
+    unknown: list[str] = []
+    for token, records in samples:
+        if valid_tokens is not None and token not in valid_tokens:
+            unknown.append(token)
+            continue
         out[token] = _convert_sample(p, token, records, stats)
+    if unknown:
+        raise InputError(f"{p}: {len(unknown)} sample tokens are not in the dataset/split "
+                         f"(first: {', '.join(unknown[:3])})")
+    stats.parse_seconds = time.perf_counter() - t0  # parsing and conversion are interleaved
     stats.samples = len(out)
     if valid_tokens is not None:
         stats.missing_samples = sum(1 for t in valid_tokens if t not in out)
