@@ -53,6 +53,8 @@ RrdOpt = Annotated[Optional[Path], typer.Option("--rrd", help="Write a Rerun rec
 ConnectOpt = Annotated[Optional[str], typer.Option(
     "--connect", help="Stream live to a running Rerun viewer (e.g. rerun+http://127.0.0.1:9876/proxy).")]
 NoPointsOpt = Annotated[bool, typer.Option("--no-points", help="Leave the LiDAR points out of the recording.")]
+PerSceneOpt = Annotated[bool, typer.Option(
+    "--rrd-per-scene", help="--rrd names a folder: one recording per scene (flat memory on long runs).")]
 NoGhostsOpt = Annotated[bool, typer.Option("--no-ghosts", help="Leave the per-model prediction boxes out.")]
 SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a config key: a.b.c=value (repeatable).")]
 
@@ -182,6 +184,7 @@ def track(
     connect: ConnectOpt = None,
     no_points: NoPointsOpt = False,
     no_ghosts: NoGhostsOpt = False,
+    rrd_per_scene: PerSceneOpt = False,
     sweeps: Annotated[int, typer.Option(help="nuScenes: accumulate N non-key sweeps into each point cloud.")] = 0,
     av2_log: Annotated[Optional[Path], typer.Option(help="Argoverse 2 sensor log folder (instead of --dataroot).")] = None,
     simulate_detections: Annotated[bool, typer.Option(
@@ -228,7 +231,8 @@ def track(
     if detections is None:
         raise InputError("--detections is required with --dataroot")
     config = config or TRACKER_CONFIG
-    sink = make_sink(rrd, connect=connect, points=not no_points, ghosts=not no_ghosts, force=force)
+    sink = make_sink(rrd, connect=connect, points=not no_points, ghosts=not no_ghosts, force=force,
+                     per_scene=rrd_per_scene)
     stats, _ = track_nuscenes(dataroot, version, split, detections, config, overrides, out, force=force,
                               sinks=[sink] if sink else [], load_points=needs_points(sink), sweeps=sweeps)
     typer.echo(f"wrote {out}")

@@ -610,3 +610,86 @@ def test_connect_streams_to_a_running_viewer(recorded, tmp_path):
         except subprocess.TimeoutExpired:
             os.killpg(server.pid, signal.SIGKILL)
             server.wait()
+
+
+# ---------------------------------------------------------------------------- one recording per scene
+
+
+def _three_scenes(frames) -> list:
+    import dataclasses
+
+    names = [frames[0].scene, "second", "third"]
+    return [dataclasses.replace(f, scene=names[k // 12], index=k % 12, points=None) for k, f in enumerate(frames[:36])]
+
+
+def test_per_scene_writes_one_verified_recording_per_scene(world, tmp_path):
+    _, _, _, frames = world
+    three = _three_scenes(frames)
+    folder = tmp_path / "runs" / "run"
+    keep = Keep()
+    sink = RerunSink(folder, per_scene=True)
+    run_tracker(three, load_tracker_config(TRACKER_CFG), [keep, sink])
+    names = [three[0].scene, "second", "third"]
+    assert [f.name for f in sink.files] == [f"{n}.rrd" for n in names]
+    assert sorted(p.name for p in folder.iterdir()) == sorted(f"{n}.rrd" for n in names)
+    for k, f in enumerate(sink.files):
+        res = _verify(f)
+        assert res.returncode == 0, res.stdout + res.stderr
+        # only this scene's frames, the same numbering as in one file, and a full static layout
+        assert sorted(_rows(f, "/world/tracks", "Boxes3D:centers")) == list(range(12 * k, 12 * k + 12))
+        centers = _rows(f, "/world/tracks", "Boxes3D:centers")
+        for j in range(12 * k, 12 * k + 12):
+            assert len(centers[j]) == keep.reports[j].n_live
+        assert "/" + E.WORLD in _entities(f)
+        doc = _chunks(f, "/" + E.SCENES, static=True)[-1].to_record_batch().column("TextDocument:text").to_pylist()
+        assert f"| {names[k]} | {12 * k} - {12 * k + 11} | 12 |" in doc[-1][0]
+        assert sum(line.startswith(f"| {n} |") for n in names for line in doc[-1][0].splitlines()) == 1
+    ids = {RrdReader(f).stream().to_chunks()[0].entity_path for f in sink.files}  # readable, distinct files
+    assert ids
+    # a folder of recordings is what `view` and the web server take
+    with WebServer(folder, web_port=0, data_port=0) as srv:
+        assert [Path(u).name for u in srv.data_urls] == [f.name for f in sink.files]
+        for u, f in zip(srv.data_urls, sink.files):
+            status, _, data = _get(u, timeout=30)
+            assert status == 200 and data == f.read_bytes()
+        assert srv.viewer_url.count("url=") == 3
+
+
+def test_per_scene_folder_rules(tmp_path):
+    with pytest.raises(InputError, match="needs a folder, not a .rrd"):
+        RerunSink(tmp_path / "x.rrd", per_scene=True)
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "scene-0001.rrd").write_bytes(b"old")
+    with pytest.raises(InputError, match="not empty; pass --force"):
+        RerunSink(busy, per_scene=True)
+    assert (busy / "scene-0001.rrd").read_bytes() == b"old"
+    (busy / "notes.txt").write_text("mine")
+    with pytest.raises(InputError, match="not recordings \\(notes.txt\\)"):
+        RerunSink(busy, per_scene=True, force=True)
+    assert (busy / "notes.txt").read_text() == "mine" and (busy / "scene-0001.rrd").exists()
+    (busy / "notes.txt").unlink()
+    RerunSink(busy, per_scene=True, force=True).close()
+    assert list(busy.iterdir()) == []
+    with pytest.raises(InputError, match="no --connect"):
+        RerunSink(tmp_path / "live", per_scene=True, connect="9876")
+
+
+def test_per_scene_interrupt_leaves_finished_scenes_and_the_current_one(world, tmp_path):
+    _, _, _, frames = world
+    three = _three_scenes(frames)
+    folder = tmp_path / "run"
+
+    def interrupted():
+        for k, f in enumerate(three):
+            if k == 17:
+                raise KeyboardInterrupt
+            yield f
+
+    sink = RerunSink(folder, per_scene=True)
+    with pytest.raises(KeyboardInterrupt):
+        run_tracker(interrupted(), load_tracker_config(TRACKER_CFG), [sink])
+    assert len(sink.files) == 2
+    for f, want in zip(sink.files, (list(range(12)), list(range(12, 17)))):
+        assert _verify(f).returncode == 0
+        assert sorted(_rows(f, "/world/tracks", "Boxes3D:centers")) == want

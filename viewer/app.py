@@ -73,8 +73,22 @@ def _check_recording(path: str | os.PathLike) -> Path:
     return p
 
 
+def recordings_of(path: str | os.PathLike) -> list[Path]:
+    """The recordings a path names: a ``.rrd`` file, or every ``.rrd`` of a folder (the
+    one-recording-per-scene layout of ``--rrd-per-scene``), sorted by name."""
+    p = Path(path)
+    if p.is_dir():
+        files = sorted(f for f in p.iterdir() if f.suffix == ".rrd" and f.is_file())
+        if not files:
+            raise InputError(f"{p}: folder holds no recordings (.rrd)")
+        return files
+    return [_check_recording(p)]
+
+
 def open_instructions(path: str | os.PathLike) -> str:
     p = Path(path)
+    if p.is_dir():  # one recording per scene: open them all
+        p = p / "*.rrd"
     return (f"no display here: to look at {p}\n"
             f"  * on a machine with a display: `pip install rerun-sdk==0.41.*` and run `rerun {p.name}` "
             f"(or `immmot view {p.name}`), or drag the file into the viewer at https://rerun.io/viewer (0.41);\n"
@@ -90,10 +104,9 @@ def free_port(host: str = LOCALHOST) -> int:
 
 
 class _FileHandler(http.server.BaseHTTPRequestHandler):
-    """Serves exactly one file, at ``/<its name>``, with the CORS header the web viewer needs."""
+    """Serves the given files, each at ``/<its name>``, with the CORS header the web viewer needs."""
 
-    file: Path
-    route: str
+    routes: dict[str, Path]
 
     def log_message(self, format: str, *args) -> None:  # noqa: A002 - quiet
         pass
@@ -108,27 +121,29 @@ class _FileHandler(http.server.BaseHTTPRequestHandler):
         self._cors()
         self.end_headers()
 
-    def _head(self) -> bool:
-        if urllib.parse.urlsplit(self.path).path != self.route:
+    def _head(self) -> Path | None:
+        file = self.routes.get(urllib.parse.unquote(urllib.parse.urlsplit(self.path).path))
+        if file is None:
             self.send_response(404)
             self._cors()
             self.send_header("Content-Length", "0")
             self.end_headers()
-            return False
+            return None
         self.send_response(200)
         self._cors()
         self.send_header("Content-Type", "application/octet-stream")
-        self.send_header("Content-Length", str(self.file.stat().st_size))
+        self.send_header("Content-Length", str(file.stat().st_size))
         self.send_header("Cache-Control", "no-cache")
         self.end_headers()
-        return True
+        return file
 
     def do_HEAD(self) -> None:  # noqa: N802
         self._head()
 
     def do_GET(self) -> None:  # noqa: N802
-        if self._head():
-            with open(self.file, "rb") as f:
+        file = self._head()
+        if file is not None:
+            with open(file, "rb") as f:
                 try:
                     shutil.copyfileobj(f, self.wfile, 1 << 20)
                 except (BrokenPipeError, ConnectionResetError):
@@ -136,7 +151,8 @@ class _FileHandler(http.server.BaseHTTPRequestHandler):
 
 
 class WebServer:
-    """A recording served to Rerun's web viewer on 127.0.0.1 (see the module docstring).
+    """A recording (a ``.rrd``, or a folder of them: one recording each) served to Rerun's web
+    viewer on 127.0.0.1 (see the module docstring).
 
     ``web_port`` / ``data_port``: 0 picks free ports. Use as a context manager, or call
     :meth:`start` and :meth:`close`.
@@ -144,7 +160,8 @@ class WebServer:
 
     def __init__(self, path: str | os.PathLike, *, web_port: int = DEFAULT_WEB_PORT,
                  data_port: int = DEFAULT_DATA_PORT, host: str = LOCALHOST) -> None:
-        self.file = _check_recording(path).resolve()
+        self.files = [f.resolve() for f in recordings_of(path)]
+        self.file = self.files[0]
         self.host = host
         self.web_port = int(web_port) or free_port(host)
         self._data_port = int(data_port)
@@ -158,8 +175,12 @@ class WebServer:
         return self._httpd.server_address[1] if self._httpd else self._data_port
 
     @property
+    def data_urls(self) -> list[str]:
+        return [f"http://{self.host}:{self.data_port}/{urllib.parse.quote(f.name)}" for f in self.files]
+
+    @property
     def data_url(self) -> str:
-        return f"http://{self.host}:{self.data_port}/{urllib.parse.quote(self.file.name)}"
+        return self.data_urls[0]
 
     @property
     def page_url(self) -> str:
@@ -168,10 +189,12 @@ class WebServer:
     @property
     def viewer_url(self) -> str:
         """The page with the recording: what a user opens in the browser."""
-        return f"{self.page_url}?url={urllib.parse.quote(self.data_url, safe='')}"
+        return self.page_url + "?" + "&".join(f"url={urllib.parse.quote(u, safe='')}" for u in self.data_urls)
 
     def start(self, timeout: float = 20.0) -> WebServer:
-        handler = type("Handler", (_FileHandler,), {"file": self.file, "route": "/" + self.file.name})
+        if len({f.name for f in self.files}) != len(self.files):
+            raise InputError(f"{self.files[0].parent}: recordings with the same file name cannot be served together")
+        handler = type("Handler", (_FileHandler,), {"routes": {"/" + f.name: f for f in self.files}})
         try:
             self._httpd = http.server.ThreadingHTTPServer((self.host, self._data_port), handler)
         except OSError as exc:
@@ -180,7 +203,7 @@ class WebServer:
         self._thread = threading.Thread(target=self._httpd.serve_forever, name="rrd-http", daemon=True)
         self._thread.start()
         cmd = [rerun_binary(), "--serve-web", "--bind", self.host, "--web-viewer-port", str(self.web_port),
-               "--port", str(free_port(self.host)), self.data_url]
+               "--port", str(free_port(self.host)), *self.data_urls]
         env = dict(os.environ)
         env.setdefault("RERUN_ANALYTICS", "0")
         self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -239,7 +262,8 @@ def serve_web(path: str | os.PathLike, *, web_port: int = DEFAULT_WEB_PORT, data
               open_browser: bool = True, out: Callable[[str], None] = print) -> int:
     """Serve ``path`` to the web viewer on localhost until Ctrl-C; returns an exit code."""
     with WebServer(path, web_port=web_port, data_port=data_port) as srv:
-        out(f"serving {srv.file} on 127.0.0.1 only: open {srv.viewer_url}")
+        what = str(srv.file) if len(srv.files) == 1 else f"{len(srv.files)} recordings of {srv.file.parent}"
+        out(f"serving {what} on 127.0.0.1 only: open {srv.viewer_url}")
         out(f"  (page on port {srv.web_port}, data on port {srv.data_port}; from another machine: "
             f"ssh -L {srv.web_port}:127.0.0.1:{srv.web_port} -L {srv.data_port}:127.0.0.1:{srv.data_port} <host>)")
         out("press Ctrl-C to stop")
@@ -258,10 +282,10 @@ def view(path: str | os.PathLike, *, web: bool = False, web_port: int = DEFAULT_
          data_port: int = DEFAULT_DATA_PORT, open_browser: bool = True,
          out: Callable[[str], None] = print) -> int:
     """``immmot view``: the native viewer if there is a display, else instructions; ``web``: serve it."""
-    p = _check_recording(path)
+    files = recordings_of(path)
     if web:
-        return serve_web(p, web_port=web_port, data_port=data_port, open_browser=open_browser, out=out)
+        return serve_web(path, web_port=web_port, data_port=data_port, open_browser=open_browser, out=out)
     if not has_display():
-        out(open_instructions(p))
+        out(open_instructions(path))
         return 0
-    return subprocess.call([rerun_binary(), str(p)])
+    return subprocess.call([rerun_binary(), *map(str, files)])

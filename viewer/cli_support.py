@@ -33,7 +33,8 @@ DEMO_RECORDING = Path("recordings/demo.rrd")
 
 
 def make_sink(rrd: str | os.PathLike | None, *, connect: str | None = None, points: bool = True,
-              ghosts: bool = True, force: bool = False, recording_name: str | None = None, footer: bool = True):
+              ghosts: bool = True, force: bool = False, recording_name: str | None = None, footer: bool = True,
+              per_scene: bool = False):
     """A RerunSink for ``--rrd`` / ``--connect`` (None when neither is given).
 
     Raises :class:`immmot.errors.InputError` (printed by the CLI as one ``error:`` line) for
@@ -44,7 +45,7 @@ def make_sink(rrd: str | os.PathLike | None, *, connect: str | None = None, poin
     from viewer.logger import RerunSink
 
     return RerunSink(rrd, connect=connect, points=points, ghosts=ghosts, force=force,
-                     recording_name=recording_name, footer=footer)
+                     recording_name=recording_name, footer=footer, per_scene=per_scene)
 
 
 def needs_points(sink) -> bool:
@@ -56,8 +57,10 @@ def recording_summary(sink) -> str:
     """One line for the CLI after a run: what was written and how to open it."""
     parts = []
     if sink.path is not None:
-        size = sink.path.stat().st_size if sink.path.exists() else 0
-        parts.append(f"wrote {sink.path} ({sink.frames_logged} frames, {size / 1e6:.1f} MB, "
+        size = sum(f.stat().st_size for f in sink.files if f.exists())
+        what = (f"{sink.path}/ ({len(sink.files)} recordings, one per scene" if sink.per_scene
+                else f"{sink.path} ({sink.frames_logged} frames")
+        parts.append(f"wrote {what}, {size / 1e6:.1f} MB, "
                      f"{1e3 * sink.seconds / max(sink.frames_logged, 1):.1f} ms/frame of logging); "
                      f"open it with `immmot view {sink.path}` (or `--web` without a display)")
     if sink.connect is not None:

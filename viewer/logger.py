@@ -71,6 +71,31 @@ DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
 _F32 = np.float32
 
 
+def _safe_name(name: str) -> str:
+    """A file name for a scene name: letters, digits, '.', '_' and '-' kept, the rest '_'."""
+    out = "".join(c if c.isalnum() or c in "._-" else "_" for c in name).strip(".")
+    return out or "scene"
+
+
+def _reserve_folder(path: Path, force: bool) -> None:
+    """The folder of a per-scene run: created, or empty, or (``force``) its .rrd files removed."""
+    if path.suffix == ".rrd":
+        raise InputError(f"{path}: one recording per scene needs a folder, not a .rrd file name")
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{path}: exists and is not a folder")
+    if path.is_dir():
+        entries = list(path.iterdir())
+        if entries and not force:
+            raise InputError(f"{path}: folder exists and is not empty; pass --force to replace its recordings")
+        others = [e.name for e in entries if e.suffix != ".rrd"]
+        if others:
+            raise InputError(f"{path}: holds files that are not recordings ({', '.join(sorted(others)[:3])}); "
+                             "choose another folder")
+        for e in entries:
+            e.unlink()
+    path.mkdir(parents=True, exist_ok=True)
+
+
 def grpc_url(connect: str) -> str:
     """Accept a full ``rerun+http://host:port/proxy`` URL, ``host:port`` or a bare port."""
     c = str(connect).strip()
@@ -256,15 +281,24 @@ class RerunSink:
     is closed (a few kB per chunk, ~2 MB per scene of the demo world); the file still loads
     in the viewer and with ``RrdReader(...).stream()``, but ``rerun rrd verify`` wants the
     footer (add it afterwards with ``rerun rrd optimize``).
+
+    ``per_scene=True``: ``path`` is a folder and every scene goes to its own recording,
+    ``<path>/<scene>.rrd``, closed (footer written, memory returned) when the next scene
+    starts, so memory stays flat however many scenes a run has, and a scene is picked by
+    opening its file (``immmot view <path>`` opens them all, one recording each). The folder
+    must be new or empty (``force``: its ``.rrd`` files are replaced). Files only (no
+    ``connect``).
     """
 
     def __init__(self, path: str | os.PathLike | None, *, app_id: str = "immmot", connect: str | None = None,
                  points: bool = True, ghosts: bool = True, force: bool = False, trail_length: int = 10,
                  batch_frames: int | None = None, series_min_hits: int = 3, gt_distance: float = 2.0,
                  recording_name: str | None = None, model_names: tuple[str, ...] = MODEL_NAMES,
-                 footer: bool = True) -> None:
+                 footer: bool = True, per_scene: bool = False) -> None:
         if path is None and connect is None:
             raise ValueError("RerunSink needs a path, a connect URL, or both")
+        if per_scene and (path is None or connect is not None):
+            raise InputError("one recording per scene needs a folder (--rrd) and no --connect")
         if trail_length < 2:
             raise ValueError(f"trail_length must be >= 2, got {trail_length}")
         if batch_frames is not None and batch_frames < 1:
@@ -292,7 +326,13 @@ class RerunSink:
         self.seconds = 0.0  # total time spent in this sink
         self.profile: dict[str, float] | None = None  # set to {} for a CPU-time breakdown (ms per section)
 
-        if self.path is not None:
+        self.per_scene = bool(per_scene)
+        self.files: list[Path] = []  # the recordings written (one, or one per scene)
+        self._app_id, self._footer = app_id, footer
+        self._bp = default_blueprint(self.model_names)
+        if self.path is not None and self.per_scene:
+            _reserve_folder(self.path, force)
+        elif self.path is not None:
             if self.path.suffix != ".rrd":
                 raise InputError(f"{self.path}: a Rerun recording must end in .rrd")
             if self.path.is_dir():
@@ -307,16 +347,21 @@ class RerunSink:
                 except FileExistsError:
                     raise InputError(f"{self.path}: already exists; pass --force to overwrite it") from None
 
+        self.rec: rr.RecordingStream | None = None
+        if self.per_scene:
+            return  # a stream per scene, opened by its first frame
         self.recording_id = str(uuid.uuid4())
         self.rec = rr.RecordingStream(app_id, recording_id=self.recording_id)
-        bp = default_blueprint(self.model_names)
+        bp = self._bp
         if self.path is not None and self.connect is None:
             self.rec.save(self.path, default_blueprint=bp, write_footer=footer)
+            self.files.append(self.path)
         elif self.path is None:
             self.rec.connect_grpc(self.connect, default_blueprint=bp)
         else:
             self.rec.set_sinks(rr.FileSink(str(self.path), write_footer=footer), rr.GrpcSink(self.connect),
                                default_blueprint=bp)
+            self.files.append(self.path)
         self.rec.send_recording_name(recording_name or (self.path.stem if self.path is not None else "immmot live"))
         self._log_static()
 
@@ -377,6 +422,8 @@ class RerunSink:
         frame = report.frame
         if self._scene is None or frame.scene != self._scene.name:
             self._end_scene()
+            if self.per_scene:
+                self._open_scene_file(frame.scene)
             self._scene = _Scene(frame.scene, self._frame_no)
             self._trail_hist.clear()
             self._hits = collections.Counter()
@@ -402,12 +449,34 @@ class RerunSink:
             self._end_scene()
         finally:
             try:
-                self.rec.flush(timeout_sec=5.0 if self.connect else 1e38)
-            except Exception as exc:  # a live viewer that went away must not cost the file
-                warnings.warn(f"Rerun flush did not complete: {exc}", stacklevel=2)
+                self._close_stream()
             finally:
-                self.rec.disconnect()
                 self.seconds += time.perf_counter() - t0
+
+    def _close_stream(self) -> None:
+        """Flush and close the current stream (the file gets its footer)."""
+        rec, self.rec = self.rec, None
+        if rec is None:
+            return
+        try:
+            rec.flush(timeout_sec=5.0 if self.connect else 1e38)
+        except Exception as exc:  # a live viewer that went away must not cost the file
+            warnings.warn(f"Rerun flush did not complete: {exc}", stacklevel=2)
+        finally:
+            rec.disconnect()
+
+    def _open_scene_file(self, scene: str) -> None:
+        """per_scene: close the previous scene's recording and start ``<folder>/<scene>.rrd``."""
+        self._close_stream()
+        _trim_heap()
+        path = self.path / f"{_safe_name(scene)}.rrd"
+        self.recording_id = str(uuid.uuid4())
+        self.rec = rr.RecordingStream(self._app_id, recording_id=self.recording_id)
+        self.rec.save(path, default_blueprint=self._bp, write_footer=self._footer)
+        self.rec.send_recording_name(scene)
+        self.files.append(path)
+        self._scenes_seen = []
+        self._log_static()
 
     def __enter__(self) -> RerunSink:
         return self

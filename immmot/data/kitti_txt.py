@@ -1,4 +1,5 @@
-"""Reader for the per-line KITTI-style detection text used by AB3DMOT, and camera <-> Z-up boxes.
+"""Reader for the per-line KITTI-style detection text used by AB3DMOT, camera <-> Z-up boxes, and the
+KITTI tracking label / results format (space separated; bottom of this module).
 
 One box per line, comma separated, 15 fields::
 
@@ -173,3 +174,118 @@ def zup_to_camera(boxes: np.ndarray) -> tuple[np.ndarray, ...]:
     b = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     X, Y, Z, w, l, h, yaw = b.T  # noqa: E741
     return h.copy(), w.copy(), l.copy(), -Y, -(Z - 0.5 * h), X.copy(), wrap_angle(-yaw - 0.5 * np.pi)
+
+
+# ----------------------------------------------------------------------------- KITTI tracking labels / results
+#
+# Space separated, one object per line (KITTI tracking devkit):
+#
+#     frame track_id type truncated occluded alpha x1 y1 x2 y2 h w l x y z rot_y [score]
+#
+# 17 fields in label files (``label_02/<seq>.txt``), 18 in results (the score last). Frames
+# are 0-based; ``DontCare`` regions have ``track_id = -1`` and dummy 3D fields (-1000 / -10).
+
+TRACKING_FIELDS: tuple[str, ...] = (
+    "frame", "track_id", "type", "truncated", "occluded", "alpha", "x1", "y1", "x2", "y2",
+    "h", "w", "l", "x", "y", "z", "rot_y", "score",
+)
+KITTI_TYPES: tuple[str, ...] = (
+    "Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare",
+)
+"""Object types of KITTI labels."""
+
+
+@dataclass(frozen=True, slots=True)
+class KittiObjects:
+    """Objects of one tracking label / results file (N rows, file order)."""
+
+    frame: np.ndarray  # (N,) int64
+    track_id: np.ndarray  # (N,) int64 (-1 for DontCare)
+    type: np.ndarray  # (N,) str
+    truncated: np.ndarray  # (N,) float
+    occluded: np.ndarray  # (N,) int64
+    alpha: np.ndarray  # (N,)
+    bbox2d: np.ndarray  # (N, 4) x1, y1, x2, y2
+    h: np.ndarray
+    w: np.ndarray
+    l: np.ndarray  # noqa: E741
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    rot_y: np.ndarray
+    score: np.ndarray  # (N,) nan in label files
+    line: np.ndarray  # (N,) 1-based source line
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def take(self, idx: np.ndarray) -> KittiObjects:
+        return KittiObjects(**{f: getattr(self, f)[idx] for f in self.__dataclass_fields__})
+
+    def boxes_zup(self) -> np.ndarray:
+        return camera_to_zup(self.h, self.w, self.l, self.x, self.y, self.z, self.rot_y)
+
+
+def read_kitti_tracking(path: str | Path, *, results: bool = False, what: str = "label") -> KittiObjects:
+    """Read a KITTI tracking label file (17 fields; 18 accepted) or a results file (``results``: 18).
+
+    Raises :class:`InputError` naming the file, the line and the field (count, number, type)."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{p}: {what} file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{p}: cannot read ({exc})") from None
+    counts = (18,) if results else (17, 18)
+    rows: list[list[float]] = []
+    types: list[str] = []
+    lines: list[int] = []
+    for lineno, raw in enumerate(text.splitlines(), start=1):
+        parts = raw.split()
+        if not parts:
+            continue
+        if len(parts) not in counts:
+            want = " or ".join(map(str, counts))
+            raise InputError(f"{p}: line {lineno}: expected {want} space-separated fields "
+                             f"({' '.join(TRACKING_FIELDS[:max(counts)])}), got {len(parts)}")
+        if parts[2] not in KITTI_TYPES:
+            raise InputError(f"{p}: line {lineno}: field 'type' (column 3): unknown type {parts[2]!r} "
+                             f"(expected one of {', '.join(KITTI_TYPES)})")
+        vals = []
+        for col, v in enumerate(parts):
+            if col == 2:
+                continue
+            try:
+                f = float(v)
+            except ValueError:
+                raise InputError(f"{p}: line {lineno}: field {TRACKING_FIELDS[col]!r} (column {col + 1}): "
+                                 f"not a number: {v!r}") from None
+            if not np.isfinite(f) or (col in (0, 1, 4) and f != round(f)):
+                raise InputError(f"{p}: line {lineno}: field {TRACKING_FIELDS[col]!r} (column {col + 1}): "
+                                 f"not {'an integer' if col in (0, 1, 4) else 'finite'}: {v!r}")
+            if col == 0 and f < 0:
+                raise InputError(f"{p}: line {lineno}: field 'frame' (column 1): negative frame index: {v!r}")
+            vals.append(f)
+        if len(vals) == 16:
+            vals.append(np.nan)
+        rows.append(vals)
+        types.append(parts[2])
+        lines.append(lineno)
+    t = np.array(rows, dtype=np.float64).reshape(-1, 17)
+    return KittiObjects(
+        frame=t[:, 0].astype(np.int64), track_id=t[:, 1].astype(np.int64), type=np.array(types, dtype=object),
+        truncated=t[:, 2].copy(), occluded=t[:, 3].astype(np.int64), alpha=t[:, 4].copy(), bbox2d=t[:, 5:9].copy(),
+        h=t[:, 9].copy(), w=t[:, 10].copy(), l=t[:, 11].copy(), x=t[:, 12].copy(), y=t[:, 13].copy(),
+        z=t[:, 14].copy(), rot_y=t[:, 15].copy(), score=t[:, 16].copy(), line=np.array(lines, dtype=np.int64),
+    )
+
+
+def format_tracking_line(frame: int, track_id: int, type_: str, alpha: float, bbox2d, h: float, w: float,
+                         l: float, x: float, y: float, z: float, rot_y: float, score: float,  # noqa: E741
+                         truncated: int = -1, occluded: int = -1) -> str:
+    """One line of a KITTI tracking results file (18 space-separated fields; unknown truncation and
+    occlusion written as -1)."""
+    x1, y1, x2, y2 = bbox2d
+    return (f"{frame} {track_id} {type_} {truncated} {occluded} {alpha:.6f} {x1:.4f} {y1:.4f} {x2:.4f} {y2:.4f} "
+            f"{h:.4f} {w:.4f} {l:.4f} {x:.4f} {y:.4f} {z:.4f} {rot_y:.6f} {score:.6f}")

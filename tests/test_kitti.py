@@ -1,0 +1,347 @@
+"""KITTI tracking end to end: score mapping, results format, empty sequences, atomic output, CLI errors."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from immmot.cli import app
+from immmot.data.kitti_calib import image_boxes, observation_angle
+from immmot.data.kitti_source import (
+    MARKER, SCORE_TEMPERATURE, kitti_tracker_config, map_score, track_kitti, unmap_score,
+)
+from immmot.data.kitti_txt import read_kitti_tracking, read_kitti_txt_table
+from immmot.errors import ConfigError
+from immmot.paths import shared_data_dir
+
+KITTI = shared_data_dir() / "kitti"
+DET = KITTI / "detection"
+TYPES = {"Car", "Pedestrian", "Cyclist"}
+
+
+@pytest.fixture(scope="module")
+def shipped_run(tmp_path_factory):
+    """The shipped sequence 0001, all three classes, through the CLI, with --eval."""
+    out = tmp_path_factory.mktemp("kitti") / "results"
+    r = CliRunner().invoke(app, ["track", "--kitti-detections", str(DET), "--kitti-calib", str(KITTI / "calib"),
+                                 "--kitti-labels", str(KITTI / "label_02"), "--split", "val", "--seqs", "0001",
+                                 "--out", str(out), "--eval"])
+    assert r.exit_code == 0, r.output
+    return out, r.output
+
+
+def _small_root(tmp: Path, frames: int = 30, seqs=("0001",), empty=()) -> tuple[Path, Path]:
+    """A small copy of the real layout: the first ``frames`` frames of the real car detections."""
+    root, calib = tmp / "det", tmp / "calib"
+    (root / "pointrcnn_Car_val").mkdir(parents=True)
+    calib.mkdir()
+    lines = (DET / "pointrcnn_Car_val" / "0001.txt").read_text().splitlines()
+    keep = [ln for ln in lines if int(ln.split(",")[0]) < frames]
+    for s in seqs:
+        (root / "pointrcnn_Car_val" / f"{s}.txt").write_text("" if s in empty else "\n".join(keep) + "\n")
+        shutil.copy(KITTI / "calib" / "0001.txt", calib / f"{s}.txt")
+    return root, calib
+
+
+# ----------------------------------------------------------------------------- scores
+
+
+def test_score_mapping_is_monotonic_and_in_unit_interval() -> None:
+    raw = np.concatenate([read_kitti_txt_table(DET / f"pointrcnn_{c}_val" / "0001.txt").score for c in TYPES])
+    grid = np.concatenate([np.linspace(-50, 50, 10001), np.sort(raw), [-1e300, -1e4, 1e4, 1e300]])
+    grid.sort()
+    s = map_score(grid)
+    assert np.isfinite(s).all() and (s >= 0).all() and (s <= 1).all()
+    assert (np.diff(s) >= 0).all()
+    m = map_score(np.sort(raw))
+    assert (np.diff(m) >= 0).all() and (m > 0).all() and (m < 1).all()
+    assert (np.diff(map_score(np.linspace(-20, 20, 401))) > 0).all()  # strictly inside the real range
+    assert map_score(0.0) == 0.5  # the detector's decision boundary
+    assert map_score(raw.max()) < 0.99  # no saturation on real scores (module doc of kitti_source)
+    np.testing.assert_allclose(map_score(-0.847), 1 / (1 + np.exp(0.847 / SCORE_TEMPERATURE)))
+    np.testing.assert_allclose(unmap_score(map_score(np.sort(raw))), np.sort(raw), atol=1e-9)
+
+
+# ----------------------------------------------------------------------------- the shipped sequence
+
+
+def test_results_format_every_line(shipped_run) -> None:
+    out, _ = shipped_run
+    labels = read_kitti_tracking(KITTI / "label_02" / "0001.txt")
+    n_frames = labels.frame.max() + 1
+    lines = (out / "0001.txt").read_text().splitlines()
+    assert len(lines) > 2000
+    for ln in lines:
+        f = ln.split(" ")
+        assert len(f) == 18, ln
+        assert f[2] in TYPES
+        assert f[0].isdigit() and int(f[0]) < n_frames
+        assert f[1].isdigit()
+        float(f[5]), [float(v) for v in f[6:]]
+    res = read_kitti_tracking(out / "0001.txt", results=True)
+    assert set(res.type) == TYPES
+    x1, y1, x2, y2 = res.bbox2d.T
+    assert ((0 <= x1) & (x1 < x2) & (x2 <= 1241) & (0 <= y1) & (y1 < y2) & (y2 <= 374)).all()
+    assert ((res.score >= 0) & (res.score <= 1)).all() and res.score.std() > 0.05
+    assert (res.h > 0).all() and (res.w > 0).all() and (res.l > 0).all()
+    # the image box is the projection of the written 3D box; alpha follows from rot_y and the position
+    bb, vis = image_boxes(np.loadtxt(KITTI / "calib" / "0001.txt", usecols=range(1, 13), max_rows=3)[2].reshape(3, 4),
+                          res.h, res.w, res.l, res.x, res.y, res.z, res.rot_y)
+    assert vis.all()
+    assert np.abs(bb - res.bbox2d).max() < 0.1  # the 3D fields are written to 0.1 mm
+    d = np.angle(np.exp(1j * (observation_angle(res.x, res.z, res.rot_y) - res.alpha)))
+    assert np.abs(d).max() < 1e-4
+    assert (res.frame[1:] >= res.frame[:-1]).all()  # frame order
+
+
+def test_track_ids_unique_per_frame_and_class_stable(shipped_run) -> None:
+    out, _ = shipped_run
+    res = read_kitti_tracking(out / "0001.txt", results=True)
+    pairs = set()
+    for f, i in zip(res.frame.tolist(), res.track_id.tolist()):
+        assert (f, i) not in pairs, f"track {i} twice in frame {f}"
+        pairs.add((f, i))
+    for i in np.unique(res.track_id):  # a track keeps its class
+        assert len(set(res.type[res.track_id == i])) == 1
+
+
+def test_shipped_run_prints_speed_table_and_writes_metrics(shipped_run) -> None:
+    out, text = shipped_run
+    assert "frames/s" in text and "MOTA" in text and "Car" in text
+    assert (out / "clearmot.json").is_file() and (out / MARKER).is_file()
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(".results")]  # temp folders gone
+
+
+# ----------------------------------------------------------------------------- small layouts
+
+
+def test_empty_sequences_are_written(tmp_path) -> None:
+    root, calib = _small_root(tmp_path, seqs=("0001", "0002", "0003"), empty=("0002",))
+    run = track_kitti(root, tmp_path / "out", calib=calib, split="val", echo=None, quiet=True)
+    assert run.seqs == ("0001", "0002", "0003") and run.classes == ("Car",)
+    assert (tmp_path / "out" / "0002.txt").read_text() == ""
+    a = (tmp_path / "out" / "0001.txt").read_text().splitlines()
+    c = (tmp_path / "out" / "0003.txt").read_text().splitlines()
+    assert len(a) > 50 and len(a) == len(c)  # same detections, same tracks (ids keep counting across sequences)
+    ids_a = {ln.split()[1] for ln in a}
+    assert not ids_a & {ln.split()[1] for ln in c}
+
+
+def test_output_is_atomic_and_force_rules(tmp_path) -> None:
+    root, calib = _small_root(tmp_path, seqs=("0001", "0002"))
+    bad = root / "pointrcnn_Car_val" / "0002.txt"
+    bad.write_text(bad.read_text() + "29,2,1,2,3,4,0.5,1.5,1.6,3.9,1,1.6,20,0.1\n")  # 14 fields, last line
+    r = CliRunner().invoke(app, ["track", "--kitti-detections", str(root), "--kitti-calib", str(calib),
+                                 "--split", "val", "--out", str(tmp_path / "out")])
+    assert r.exit_code == 2 and "0002.txt: line" in r.output and "expected 15" in r.output
+    assert not (tmp_path / "out").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+    # a good run, then no overwrite without --force, then --force replaces it
+    bad.unlink()
+    shutil.copy(root / "pointrcnn_Car_val" / "0001.txt", bad)
+    args = ["track", "--kitti-detections", str(root), "--kitti-calib", str(calib), "--split", "val",
+            "--out", str(tmp_path / "out")]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    first = (tmp_path / "out" / "0001.txt").read_text()
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2 and "already exists" in r.output
+    r = CliRunner().invoke(app, args + ["--force", "--kitti-classes", "Car"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "out" / "0001.txt").read_text() == first  # deterministic
+    # --force never replaces a folder this writer did not make
+    other = tmp_path / "mine"
+    other.mkdir()
+    (other / "notes.txt").write_text("keep me")
+    r = CliRunner().invoke(app, args[:-1] + [str(other), "--force"])
+    assert r.exit_code == 2 and "not written by immmot" in r.output
+    assert (other / "notes.txt").read_text() == "keep me"
+
+
+def test_recording_of_a_small_run(tmp_path) -> None:
+    root, calib = _small_root(tmp_path, frames=10)
+    rrd = tmp_path / "k.rrd"
+    run = track_kitti(root, tmp_path / "out", calib=calib, split="val", rrd=rrd, echo=None, quiet=True)
+    assert rrd.is_file() and rrd.stat().st_size > 0 and run.frames == 10
+
+
+def test_class_configs_combine_and_shared_keys_must_agree(tmp_path) -> None:
+    cfg = kitti_tracker_config(["Car", "Pedestrian", "Cyclist"])
+    assert cfg.lifecycle.classes["car"].output.punish_num == 2
+    assert cfg.lifecycle.classes["pedestrian"].output.punish_num == 1
+    assert cfg.motion.classes["pedestrian"].imm.models == ("CTRA",)
+    assert cfg.motion.classes["bicycle"].imm.models == ("CV", "CA", "CTRV", "CTRA")
+    assert not cfg.preprocess.dbse.enabled
+    for c in ("car", "pedestrian", "bicycle"):
+        assert cfg.motion.classes[c].measurement.std_vxy == 30.0
+        assert cfg.lifecycle.classes[c].dw.min_hits == 3
+    # overrides reach every class file
+    cfg = kitti_tracker_config(["Car", "Pedestrian"], overrides=["association.gate=5.0"])
+    assert cfg.association.gate == 5.0
+    # a shared key that differs between the class files is an error naming the key
+    from immmot.data import kitti_source
+
+    d = tmp_path / "cfgs"
+    d.mkdir()
+    for c in ("car", "pedestrian"):
+        shutil.copy(kitti_source.CONFIGS / f"kitti_{c}.yaml", d / f"kitti_{c}.yaml")
+    p = d / "kitti_pedestrian.yaml"
+    p.write_text(p.read_text().replace("  gate: 10.0", "  gate: 7.0"))
+    old = kitti_source.CONFIGS
+    kitti_source.CONFIGS = d
+    try:
+        with pytest.raises(ConfigError, match=r"kitti_pedestrian.yaml: association.gate: differs"):
+            kitti_tracker_config(["Car", "Pedestrian"])
+    finally:
+        kitti_source.CONFIGS = old
+
+
+# ----------------------------------------------------------------------------- CLI errors
+
+
+def _one_line_error(r) -> str:
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert r.exit_code == 2, r.output
+    assert len(lines) == 1 and lines[0].startswith("error: "), r.output
+    return lines[0]
+
+
+@pytest.mark.parametrize("case, expect", [
+    ("fields", r"0001.txt: line 3: expected 15 comma-separated fields"),
+    ("number", r"0001.txt: line 3: field 'score' \(column 7\): not a number: 'high'"),
+    ("type", r"0001.txt: line 3: field 'type' \(column 2\): unknown type 9"),
+    ("wrong_class", r"0001.txt: line 3: field 'type' \(column 2\): type 1 \(Pedestrian\) in a Car file"),
+    ("size", r"0001.txt: line 3: field 'l' \(column 10\): size must be > 0"),
+    ("calib_key", r"calib/0001.txt: missing calibration key 'P2'"),
+    ("calib_missing", r"calib/0001.txt: calibration file not found"),
+    ("seq_missing", r"pointrcnn_Car_val/0042.txt: missing sequence file"),
+    ("split", r"no pointrcnn_<Car\|Pedestrian\|Cyclist>_test folders \(splits found: val; pass --split\)"),
+    ("label_fields", r"label_02/0001.txt: line 2: expected 17 or 18 space-separated fields"),
+    ("label_type", r"label_02/0001.txt: line 2: field 'type' \(column 3\): unknown type 'Spaceship'"),
+    ("eval_no_labels", r"--eval needs --kitti-labels"),
+    ("class", r"unknown KITTI class 'Truck'"),
+])
+def test_cli_errors_are_one_line_and_write_nothing(tmp_path, case, expect) -> None:
+    root, calib = _small_root(tmp_path)
+    det = root / "pointrcnn_Car_val" / "0001.txt"
+    lines = det.read_text().splitlines()
+    labels = tmp_path / "label_02"
+    labels.mkdir()
+    lab_lines = (KITTI / "label_02" / "0001.txt").read_text().splitlines()[:40]
+    extra: list[str] = []
+    f = lines[2].split(",")
+    if case == "fields":
+        lines[2] = ",".join(f[:-1])
+    elif case == "number":
+        f[6] = "high"
+        lines[2] = ",".join(f)
+    elif case == "type":
+        f[1] = "9"
+        lines[2] = ",".join(f)
+    elif case == "wrong_class":
+        f[1] = "1"
+        lines[2] = ",".join(f)
+    elif case == "size":
+        f[9] = "0"
+        lines[2] = ",".join(f)
+    elif case == "calib_key":
+        c = calib / "0001.txt"
+        c.write_text("\n".join(ln for ln in c.read_text().splitlines() if not ln.startswith("P2")))
+    elif case == "calib_missing":
+        (calib / "0001.txt").unlink()
+    elif case == "seq_missing":
+        extra = ["--seqs", "0001,0042"]
+    elif case == "split":
+        extra = ["--split", "test"]
+    elif case == "label_fields":
+        lab_lines[1] = " ".join(lab_lines[1].split()[:10])
+    elif case == "label_type":
+        p = lab_lines[1].split()
+        p[2] = "Spaceship"
+        lab_lines[1] = " ".join(p)
+    elif case == "eval_no_labels":
+        extra = ["--eval"]
+    elif case == "class":
+        extra = ["--kitti-classes", "Car,Truck"]
+    det.write_text("\n".join(lines) + "\n")
+    (labels / "0001.txt").write_text("\n".join(lab_lines) + "\n")
+    args = ["track", "--kitti-detections", str(root), "--kitti-calib", str(calib), "--out", str(tmp_path / "out")]
+    if "--split" not in extra:
+        args += ["--split", "val"]
+    if case.startswith("label"):
+        args += ["--kitti-labels", str(labels), "--eval"]
+    r = CliRunner().invoke(app, args + extra)
+    import re
+
+    assert re.search(expect, _one_line_error(r)), r.output
+    assert not (tmp_path / "out").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+# ----------------------------------------------------------------------------- CLEAR-MOT on the shipped sequence
+
+
+def _raw_detection_moda(cls: str) -> float:
+    """MODA of PointRCNN's own image boxes, every detection kept, each its own id (the tracker's input)."""
+    from immmot.data.kitti_eval import clear_mot, frame_inputs
+    from immmot.data.kitti_txt import KittiObjects
+
+    b = read_kitti_txt_table(DET / f"pointrcnn_{cls}_val" / "0001.txt")
+    n = len(b)
+    det = KittiObjects(frame=b.frame, track_id=np.arange(n), type=np.array([cls] * n, dtype=object),
+                       truncated=np.zeros(n), occluded=np.zeros(n, np.int64), alpha=b.alpha, bbox2d=b.bbox2d,
+                       h=b.h, w=b.w, l=b.l, x=b.x, y=b.y, z=b.z, rot_y=b.rot_y, score=b.score, line=np.arange(n))
+    m = clear_mot(frame_inputs(det, read_kitti_tracking(KITTI / "label_02" / "0001.txt"), cls))
+    return 1.0 - (m.fn + m.fp) / m.num_gt
+
+
+def test_clear_mot_of_the_car_tracks(shipped_run) -> None:
+    """Bounds set from physics and from the tracker's own input, not from its output.
+
+    * MOTA(all boxes) > 0.5: PointRCNN finds >90 % of KITTI cars at 2D IoU 0.5 and tracking at 10 Hz
+      adds few switches, so half the labelled boxes net of errors is the least a working tracker
+      reaches even with every labelled car counting (no truncation / occlusion ignores here);
+    * and at least the MODA of the raw detections themselves (each detection kept, no ids): 3-hit
+      confirmation removes clutter, so a tracker worse than its input is broken;
+    * best-threshold MOTA > 0.7: AB3DMOT, a CV Kalman filter on these very detections, reports ~0.84
+      on KITTI val under the official rules (which ignore the hard objects that count here);
+    * ID switches below 1 % of the matches."""
+    import json
+
+    out, _ = shipped_run
+    m = json.loads((out / "clearmot.json").read_text())["classes"]
+    car = m["Car"]["all"]
+    assert car["mota"] > 0.5
+    assert car["mota"] > _raw_detection_moda("Car")
+    assert m["Car"]["best"]["mota"] > 0.7
+    assert car["ids"] < 0.01 * car["tp"]
+    assert car["recall"] > 0.8 and car["motp"] > 0.7
+    # three pedestrians walk beside the road, all within 30 m: found most of the time
+    assert m["Pedestrian"]["all"]["recall"] > 0.5
+    assert m["Cyclist"]["all"]["num_gt"] == 0  # the sequence has no cyclists: only FP are counted
+
+
+def test_clear_mot_equals_motmetrics(shipped_run) -> None:
+    import motmetrics as mm
+
+    from immmot.data.kitti_eval import clear_mot, frame_inputs
+
+    out, _ = shipped_run
+    res = read_kitti_tracking(out / "0001.txt", results=True)
+    lab = read_kitti_tracking(KITTI / "label_02" / "0001.txt")
+    for cls in ("Car", "Pedestrian"):
+        frames = frame_inputs(res, lab, cls, seq="0001")
+        ours = clear_mot(frames)
+        acc = mm.MOTAccumulator(auto_id=True)
+        for f in frames:  # motmetrics 1.4 wants numeric ids
+            acc.update([int(s.split(":")[1]) for s in f.gt_ids], [int(s.split(":")[1]) for s in f.hyp_ids], f.dist)
+        s = mm.metrics.create().compute(acc, metrics=["num_false_positives", "num_misses", "num_switches",
+                                                      "num_matches", "motp", "mota", "num_objects"])
+        s = s.to_dict("records")[0]
+        assert (ours.fp, ours.fn, ours.ids, ours.num_gt) == (s["num_false_positives"], s["num_misses"],
+                                                             s["num_switches"], s["num_objects"])
+        assert ours.tp == s["num_matches"] + s["num_switches"]  # motmetrics counts switches apart from matches
+        assert ours.mota == pytest.approx(s["mota"]) and ours.motp == pytest.approx(1.0 - s["motp"])
