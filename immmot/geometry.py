@@ -47,8 +47,10 @@ A-GIoU (Fast-Poly) replaces each footprint by its axis-aligned bounding box (hal
 for axis-aligned boxes, approximate otherwise.
 
 Points are complex numbers and every kernel array is ``(K, P)`` with the pair axis last; at
-tracking sizes (a few hundred pairs) the cost is the number of numpy calls, about 150 for
-``giou_3d``, whatever the number of pairs.
+tracking sizes (a few hundred pairs) the cost of this numpy version is the number of numpy
+calls, about 90 for the BEV terms whatever the number of pairs, so :func:`pair_metrics` runs
+the same steps per pair in a compiled numba kernel (:func:`_k_bev_terms`; ``IMMMOT_NUMBA=0``
+selects the numpy reference, which tests/test_geometry.py checks it against).
 
 Candidates and fill value
 -------------------------
@@ -62,6 +64,9 @@ aligned-pair function :func:`pair_metrics` is what the tracker calls. Sizes must
 
 from __future__ import annotations
 
+import importlib.util as _importlib_util
+import math
+import os as _os
 from typing import Callable, Literal
 
 import numpy as np
@@ -201,14 +206,150 @@ def _hull_area(ca: np.ndarray, cb: np.ndarray, crot: np.ndarray) -> np.ndarray:
     return _shoelace(pts.reshape(16, ca.shape[1]))
 
 
+# ----------------------------------------------------------------------------- compiled BEV terms
+#
+# The same computation per pair in one compiled loop (numba; the numpy functions above stay the
+# reference, ``IMMMOT_NUMBA=0`` selects them): at tracking sizes the numpy version's cost is its
+# ~90 array calls, the kernel's a few microseconds. Compiled (or loaded from numba's cache) on
+# first use, like the IMM kernels.
+
+_HAVE_NUMBA = _importlib_util.find_spec("numba") is not None
+USE_NUMBA = _HAVE_NUMBA and _os.environ.get("IMMMOT_NUMBA", "1") != "0"
+"""Whether :func:`pair_metrics` uses the compiled BEV kernel by default."""
+_SX8 = np.concatenate([_SX, _SX])  # corner signs of a (0..3) and b (4..7)
+_SY8 = np.concatenate([_SY, _SY])
+_HULL_B_FLAT = _HULL_B.ravel()
+_HULL_U = np.stack([_HULL_UC.ravel().real, _HULL_UC.ravel().imag, _HULL_UR.ravel().real, _HULL_UR.ravel().imag])
+_KERNEL: Callable | None = None
+
+
+def _kernel() -> Callable:
+    """:func:`_k_bev_terms`, compiled (or loaded from numba's on-disk cache) on first use."""
+    global _KERNEL, _k_shoelace
+    if _KERNEL is None:
+        import numba
+
+        jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+        _k_shoelace = jit(_k_shoelace)  # the kernel calls it through this module global
+        _KERNEL = jit(_k_bev_terms)
+    return _KERNEL
+
+
+def _k_bev_terms(a, b, want_hull, inter, hull):  # pragma: no cover - compiled
+    """:func:`_bev_terms` of the aligned pairs ``a[p], b[p]`` (P, 7) into ``inter, hull (P,)``; same steps
+    in real arithmetic (complex ``x + i y`` written out)."""
+    zx = np.empty(8)  # clip frames: a's corners in b's frame (0..3), b's in a's frame (4..7)
+    zy = np.empty(8)
+    cx = np.empty(8)  # corners of a (0..3) and b (4..7) in a's frame
+    cy = np.empty(8)
+    t_lo = np.empty(8)
+    t_hi = np.empty(8)
+    ok = np.empty(8, np.bool_)
+    wx = np.empty(16)
+    wy = np.empty(16)
+    for p in range(a.shape[0]):
+        ya = a[p, 6]
+        ca, sa = math.cos(ya), math.sin(ya)
+        gx, gy = b[p, 0] - a[p, 0], b[p, 1] - a[p, 1]
+        dr, di = gx * ca + gy * sa, gy * ca - gx * sa  # d = e^(-i yaw_a) (c_b - c_a)
+        rel = b[p, 6] - ya
+        delta = np.fmod(rel, _HALF_PI)  # rel = q pi/2 + delta, as numpy's divmod computes them
+        q = (rel - delta) / _HALF_PI
+        if delta != 0.0 and delta < 0.0:
+            delta += _HALF_PI
+            q -= 1.0
+        fq = math.floor(q)
+        q = fq + 1.0 if q - fq > 0.5 else fq
+        delta = min(max(delta, 0.0), _HALF_PI)
+        odd = q - 2.0 * math.floor(0.5 * q) == 1.0
+        rr, ri = math.cos(delta), math.sin(delta)
+        hl0, hw0 = 0.5 * a[p, 4], 0.5 * a[p, 3]
+        hl1 = 0.5 * (b[p, 3] if odd else b[p, 4])
+        hw1 = 0.5 * (b[p, 4] if odd else b[p, 3])
+        for k in range(4):
+            cx[k], cy[k] = _SX8[k] * hl0, _SY8[k] * hw0
+            ux, uy = _SX8[k] * hl1, _SY8[k] * hw1
+            cx[4 + k], cy[4 + k] = dr + rr * ux - ri * uy, di + rr * uy + ri * ux  # d + rot u
+        if want_hull:  # support winners Re(conj(u) (a_s - b_j)) >= 0 at both ends of the 8 normal intervals
+            for m in range(16):
+                s = m // 4
+                jb = 4 + _HULL_B_FLAT[m]
+                vx, vy = cx[s] - cx[jb], cy[s] - cy[jb]
+                ur = _HULL_U[0, m] + _HULL_U[2, m] * rr + _HULL_U[3, m] * ri  # UC + UR conj(rot)
+                ui = _HULL_U[1, m] + _HULL_U[3, m] * rr - _HULL_U[2, m] * ri
+                if ur * vx - ui * vy >= 0.0:
+                    wx[m], wy[m] = cx[s], cy[s]
+                else:
+                    wx[m], wy[m] = cx[jb], cy[jb]
+            hull[p] = _k_shoelace(wx, wy)
+        inter[p] = 0.0
+        if not math.sqrt(dr * dr + di * di) <= (math.hypot(hl0, hw0) + math.hypot(hl1, hw1)) * (1.0 + 1e-9):
+            continue
+        for k in range(4):
+            ux, uy = cx[k] - dr, cy[k] - di
+            zx[k], zy[k] = ux * rr + uy * ri, uy * rr - ux * ri  # (c_a - d) conj(rot)
+            zx[4 + k], zy[4 + k] = cx[4 + k], cy[4 + k]
+        for k in range(8):  # Liang-Barsky against the other box, grown by 1e-12 (relative)
+            nk = _NEXT8[k]
+            hx = (hl1 if k < 4 else hl0) * (1.0 + 1e-12)
+            hy = (hw1 if k < 4 else hw0) * (1.0 + 1e-12)
+            ex, ey = zx[nk] - zx[k], zy[nk] - zy[k]
+            t1x, t2x = (-hx - zx[k]) / ex, (hx - zx[k]) / ex
+            t1y, t2y = (-hy - zy[k]) / ey, (hy - zy[k]) / ey
+            if t1x != t1x or t2x != t2x or t1y != t1y or t2y != t2y:  # 0/0: numpy's NaN makes the piece empty
+                ok[k] = False
+                continue
+            t_lo[k] = max(max(min(t1x, t2x), min(t1y, t2y)), 0.0)
+            t_hi[k] = min(min(max(t1x, t2x), max(t1y, t2y)), 1.0)
+            ok[k] = t_lo[k] <= t_hi[k]
+        first = -1
+        for m in range(16):
+            if ok[_WALK_EDGE[m]]:
+                first = m
+                break
+        if first < 0:
+            continue
+        last = first
+        for m in range(16):  # empty pieces repeat the last valid point (leading ones the first)
+            e = _WALK_EDGE[m]
+            if ok[e]:
+                last = m
+            el = _WALK_EDGE[last]
+            t = t_lo[el] if _WALK[last] < 8 else t_hi[el]
+            nl = _NEXT8[el]
+            wx[m] = cx[el] + t * (cx[nl] - cx[el])
+            wy[m] = cy[el] + t * (cy[nl] - cy[el])
+        inter[p] = max(_k_shoelace(wx, wy), 0.0)
+
+
+def _k_shoelace(wx, wy):  # pragma: no cover - compiled (inlined into the kernel)
+    s = 0.0
+    for m in range(16):
+        n = _NEXT16[m]
+        s += wx[m] * wy[n] - wx[n] * wy[m]
+    return 0.5 * s
+
+
+def _bev(a: np.ndarray, b: np.ndarray, hull: bool = True, use_numba: bool | None = None
+         ) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`_bev_terms` through the compiled kernel (``use_numba`` None: :data:`USE_NUMBA`) or the numpy reference."""
+    if not (USE_NUMBA if use_numba is None else use_numba) or not _HAVE_NUMBA:
+        return _bev_terms(a, b, hull)
+    p = len(a)
+    inter, hull_area = np.empty(p), np.empty(p) if hull else np.empty(0)
+    if p:
+        _kernel()(np.ascontiguousarray(a), np.ascontiguousarray(b), hull, inter, hull_area)
+    return inter, hull_area if hull else None
+
+
 def bev_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Exact BEV intersection area of aligned pairs ``a[i], b[i]`` (P,)."""
-    return _bev_terms(_as_boxes(a), _as_boxes(b))[0]
+    return _bev(_as_boxes(a), _as_boxes(b), hull=False)[0]
 
 
 def bev_hull_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Area of the convex hull of the 8 BEV corners of aligned pairs ``a[i], b[i]`` (P,)."""
-    return _bev_terms(_as_boxes(a), _as_boxes(b))[1]
+    return _bev(_as_boxes(a), _as_boxes(b))[1]
 
 
 # ----------------------------------------------------------------------------- metrics on aligned pairs
@@ -228,9 +369,10 @@ def _giou(inter: np.ndarray, size_a: np.ndarray, size_b: np.ndarray, enclosing: 
     return np.minimum(np.maximum(inter / union - (enclosing - union) / enclosing, -1.0), 1.0)
 
 
-def pair_metrics(a: np.ndarray, b: np.ndarray, names: tuple[str, ...] | list[str] | set[str]
-                 ) -> dict[str, np.ndarray]:
-    """The metrics ``names`` (of :data:`METRIC_NAMES`) of aligned pairs ``a[i], b[i]``, sharing work."""
+def pair_metrics(a: np.ndarray, b: np.ndarray, names: tuple[str, ...] | list[str] | set[str], *,
+                 use_numba: bool | None = None) -> dict[str, np.ndarray]:
+    """The metrics ``names`` (of :data:`METRIC_NAMES`) of aligned pairs ``a[i], b[i]``, sharing work
+    (exact BEV terms by the compiled kernel or, ``use_numba=False``, the numpy reference)."""
     a, b = _as_boxes(a), _as_boxes(b)
     if len(a) != len(b):
         raise ValueError(f"pair_metrics needs aligned pairs, got {len(a)} and {len(b)} boxes")
@@ -243,7 +385,7 @@ def pair_metrics(a: np.ndarray, b: np.ndarray, names: tuple[str, ...] | list[str
     if need_z:
         oz, uz = _z_terms(a, b)
     if {"iou_bev", "giou_bev", "giou_3d"} & set(names):
-        inter, hull = _bev_terms(a, b, hull=bool({"giou_bev", "giou_3d"} & set(names)))
+        inter, hull = _bev(a, b, bool({"giou_bev", "giou_3d"} & set(names)), use_numba)
         if "iou_bev" in names:  # IoU = I / (A_a + A_b - I)
             out["iou_bev"] = np.minimum(np.maximum(inter / (area_a + area_b - inter), 0.0), 1.0)
         if "giou_bev" in names:

@@ -52,6 +52,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from immmot import motion as _mo
+from immmot import state as _st
 from immmot.configio import bad, check_range
 from immmot.motion import add_process_noise, propagate, wrap
 from immmot.state import (
@@ -448,7 +449,15 @@ def _tri_inv(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 #    mirror, the Joseph update computes the upper triangle;
 #  * H is a selection (H P is a row pick, S a sub-block), R diagonal is detected once per call;
 #  * dead slots (c_bar = 0: the masked models of single-model classes, a quarter of the tracks
-#    with the default config) get their mean only (see predict_step) and no update.
+#    with the default config) get their mean only (see predict_step) and no update;
+#  * the size block (w, l, h) is decoupled from the other 11 components and shared by the live
+#    models, exactly: newborn tracks have it, F is the identity on the sizes, Q adds the same
+#    q_size dt to every model, R is diagonal, and the mixture of equal sizes with weights summing
+#    to 1 is that size. The predict kernel checks it per track (_k_size_block_shared), keeps it
+#    exactly (the mixed sizes of live models are copied, not re-summed) and runs the mixing and
+#    F P F^T on the 11 core components (upper triangles only); a track without it (never one of
+#    the tracker's) is computed by the numpy reference. The update kernel keeps it as it is (its
+#    zero blocks stay exactly zero, its size rows are the same in every model).
 # F and Q come from the same templates as motion.propagate / motion.add_process_noise (passed in
 # as arrays). The numpy functions stay the reference; ``IMMMOT_NUMBA=0`` (or numba missing) makes
 # predict_step / update_step use them. numba is imported and the kernels compiled (or loaded from
@@ -517,6 +526,25 @@ _N_TURN = len(_mo._TURN_R)
 _N_OMEGA_ROWS = len(_mo._DOMEGA_ROWS)
 _Q_OMEGA = _mo._QI["q_omega"]
 _MEAS_IDX64 = MEAS_IDX.astype(np.int64)
+# the size block (w, l, h) and the other 11 components ("core"), on which the predict kernel works
+_SZ0, _SZ1 = _st.W, _st.H
+assert (_SZ0, _SZ1) == (3, 5)
+_CORE = np.array([k for k in range(STATE_DIM) if not _SZ0 <= k <= _SZ1], np.int64)
+_NCORE = len(_CORE)
+_CTHETA = int(np.flatnonzero(_CORE == THETA)[0])
+_CCOL = np.searchsorted(_CORE, _TABLES[0][1]).astype(np.int64)  # F's CSR columns in core numbering
+
+
+def _check_size_rows() -> None:
+    """F is the identity on the sizes and never mixes them with the core (what the kernel relies on)."""
+    rp, col = _TABLES[0][0].reshape(M_MODELS, STATE_DIM + 1), _TABLES[0][1]
+    for j in range(M_MODELS):
+        for r in range(STATE_DIM):
+            c = col[rp[j, r]:rp[j, r + 1]]
+            assert np.array_equal(c, [r]) if _SZ0 <= r <= _SZ1 else np.all((c < _SZ0) | (c > _SZ1))
+
+
+_check_size_rows()
 
 
 _JIT: dict | None = None
@@ -528,12 +556,13 @@ def _jit() -> dict:
     ``cache=True``: the first process that needs them compiles both (several seconds, see
     benchmarks/bench_tracker.py), every later one loads them in ~50 ms; an edit of this file
     invalidates the cache."""
-    global _JIT, _k_wrap
+    global _JIT, _k_wrap, _k_size_block_shared
     if _JIT is None:
         import numba
 
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
-        _k_wrap = jit(_k_wrap)  # the kernels call it through this module global
+        _k_wrap = jit(_k_wrap)  # the kernels call these through their module globals
+        _k_size_block_shared = jit(_k_size_block_shared)
         _JIT = {"predict": jit(_k_predict), "update": jit(_k_update)}
     return _JIT
 
@@ -545,22 +574,58 @@ def _k_wrap(a):  # pragma: no cover - compiled
 # Kernel style: two flat functions on 1-D arrays (row-major offsets written out), in real
 # arithmetic (the (x, y) pairs motion.py treats as complex numbers are written out: numba's complex
 # arithmetic costs compile time). numba's compile time grows with the number of statements
-# (~5 and ~4 s of CPU for these two on the 2-core benchmark machine), so per-track bookkeeping is
+# (~5 and ~3 s of CPU for these two on the 2-core benchmark machine, numba's import included), so per-track bookkeeping is
 # kept generic (template tables) rather than unrolled by hand. Dimensions are compile-time
 # constants so that LLVM unrolls the small fixed loops (2x faster than run-time trip counts).
 
 
-def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar):  # pragma: no cover - compiled
+def _k_size_block_shared(x, P, row, mu, bm):  # pragma: no cover - compiled
+    """The first slot with ``mu > 0`` of the track whose models start at ``bm`` (covariances: row ``row``
+    of P) when its size block is decoupled and shared: every such slot has the same sizes (w, l, h) and
+    size variances, and zero covariance between a size and any other component; -1 otherwise.
+
+    The structure is exact and kept by every step: a newborn track has it, F is the identity on the
+    sizes, Q adds the same q_size dt to each, R is diagonal, so mixing, prediction and update never
+    couple the sizes to the rest or tell the models' sizes apart."""
+    M = M_MODELS
+    n = STATE_DIM
+    nn = STATE_DIM * STATE_DIM
+    first = -1
+    for i in range(M):
+        if not mu[bm + i] > 0:
+            continue
+        bp = (row * M + i) * nn
+        if first < 0:
+            first = i
+        bf = (row * M + first) * nn
+        for k in range(_SZ0, _SZ1 + 1):
+            if x[(bm + i) * n + k] != x[(bm + first) * n + k] or P[bp + k * n + k] != P[bf + k * n + k]:
+                return -1
+            for b in range(n):
+                if b != k and (P[bp + k * n + b] != 0.0 or P[bp + b * n + k] != 0.0):
+                    return -1
+    return first
+
+
+def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar, general):  # pragma: no cover
     """mix + predict of every track, all arrays flattened (row-major): ``x, xp (T M n)``, ``Pp (T M n n)``,
     ``mu, mask, c_bar (T M)``, ``PI (T M M)``, ``dt (T)``, ``q (T NQ)``; track t's covariances are
-    rows ``src[t]`` of ``P (N M n n)``."""
+    rows ``src[t]`` of ``P (N M n n)``.
+
+    Only tracks whose size block is decoupled and shared (:func:`_k_size_block_shared`) are
+    computed; ``general[t]`` is set for the others, which the caller computes with numpy. The
+    covariance work runs on the other 11 components (``_CORE``): ``P0_j[s, s] = P_s`` (the weights
+    sum to 1), the spread has no size part, and F is the identity on the sizes, so
+    ``Pp_j[s, s] = P_s + q_size dt`` and every size cross term stays exactly 0."""
     (rp, col, phi_off, phi_pos, phi_pow, turn_pos, om_pos, turn_e, turn_im, turn_dtp,
      q_off, q_flat, q_par, q_pow, qw_idx) = ti
     (phi_coeff, turn_acc, turn_sign, turn_accf, q_coeff, phi_series) = tf
     M = M_MODELS
     n = STATE_DIM
     nn = STATE_DIM * STATE_DIM
-    HALF = STATE_DIM // 2
+    nc = _NCORE
+    core = _CORE
+    ccol = _CCOL
     nq = _mo.NQ
     nt = _N_TURN
     no = _N_OMEGA_ROWS
@@ -568,10 +633,11 @@ def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar):  
     W = np.empty(M * M)
     x0 = np.empty(M * n)
     off = np.empty(M)
-    dv = np.empty(n)
-    P0 = np.empty(nn)
-    FP = np.empty(nn)
-    GT = np.empty(nn)
+    dv = np.empty(nc)
+    P0 = np.empty(nc * nc)
+    FP = np.empty(nc * nc)
+    GT = np.empty(nc * nc)
+    Pc = np.empty(nc * nc)
     vals = np.empty(col.shape[0])
     dtp = np.empty(8)
     Er = np.empty(4)  # E0, E1, E2, exp(i phi) of motion.turn_integrals: real and imaginary parts
@@ -582,6 +648,11 @@ def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar):  
     for t in range(T):
         bm = t * M
         bx = bm * n
+        first = _k_size_block_shared(x, P, src[t], mu, bm)
+        general[t] = first < 0
+        if first < 0:
+            continue
+        bpf = (src[t] * M + first) * nn  # covariances of the first live slot: the shared size variances
         # ---- mixing weights: c_bar_j = sum_i PI_ij mu_i, W[j, i] = PI_ij mu_i / c_bar_j (mu_i if 0)
         for j in range(M):
             s = 0.0
@@ -592,7 +663,7 @@ def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar):  
             c_bar[bm + j] = s
             for i in range(M):
                 W[j * M + i] = PI[(bm + i) * M + j] * mu[bm + i] / s if s > 0 else mu[bm + i]
-        # ---- mixed means (theta linearised at model j's own heading)
+        # ---- mixed means (theta linearised at model j's own heading); live slots keep the shared sizes
         for j in range(M):
             for k in range(n):
                 s = 0.0
@@ -605,6 +676,9 @@ def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar):  
                 o += W[j * M + i] * _k_wrap(x[bx + i * n + THETA] - thj)
             off[j] = o
             x0[j * n + THETA] = _k_wrap(thj + o)
+            if c_bar[bm + j] > 0:  # sum_i W_ji = 1: the mixture of equal sizes is that size
+                for k in range(_SZ0, _SZ1 + 1):
+                    x0[j * n + k] = x[bx + first * n + k]
         d = dt[t]
         dtp[0] = 1.0
         for k in range(1, 8):
@@ -674,8 +748,8 @@ def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar):  
                 vals[om_pos[bo6 + 5]] = rr * ay + ri * ax
             if not c_bar[bm + j] > 0:
                 continue  # a dead slot (masked model): mean only, covariance filled in below
-            # ---- mixed covariance P0 = sum_i W_ji (P_i + d d^T), d = x_i - x0_j (theta wrapped)
-            for a in range(nn):
+            # ---- mixed covariance of the core, upper triangle: P0 = sum_i W_ji (P_i + d d^T), d = x_i - x0_j
+            for a in range(nc * nc):
                 P0[a] = 0.0
             thj = x[bx + bj + THETA]
             for i in range(M):
@@ -684,46 +758,51 @@ def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar):  
                     continue
                 sw = math.sqrt(w)
                 bi = bx + i * n
-                for k in range(n):
-                    dv[k] = (x[bi + k] - x0[bj + k]) * sw
-                dv[THETA] = _k_wrap(_k_wrap(x[bi + THETA] - thj) - off[j]) * sw
+                for k in range(nc):
+                    dv[k] = (x[bi + core[k]] - x0[bj + core[k]]) * sw
+                dv[_CTHETA] = _k_wrap(_k_wrap(x[bi + THETA] - thj) - off[j]) * sw
                 bp = (src[t] * M + i) * nn
-                for a in range(HALF):  # rows above the middle: whole rows
+                for a in range(nc):
                     da = dv[a]
-                    for b in range(n):
-                        P0[a * n + b] += w * P[bp + a * n + b] + da * dv[b]
-                for a in range(HALF, n):  # rows below: the right half only (the rest mirrors the top)
-                    da = dv[a]
-                    for b in range(n - HALF):
-                        P0[a * n + HALF + b] += w * P[bp + a * n + HALF + b] + da * dv[HALF + b]
-            for a in range(HALF, n):
-                for b in range(HALF):
-                    P0[a * n + b] = P0[b * n + a]
-            # ---- Pp = F P0 F^T over F's non-zeros: G = F P0 (row axpys), then rows of F G^T
-            for a in range(n):
-                for b in range(n):
-                    FP[a * n + b] = 0.0
-                for e in range(rp[r0 + a], rp[r0 + a + 1]):
+                    ra = bp + core[a] * n
+                    for b in range(a, nc):
+                        P0[a * nc + b] += w * P[ra + core[b]] + da * dv[b]
+            for a in range(nc):
+                for b in range(a):
+                    P0[a * nc + b] = P0[b * nc + a]
+            # ---- Pp = F P0 F^T over F's non-zeros (core rows): G = F P0 (row axpys), upper triangle of F G^T
+            for a in range(nc):
+                for b in range(nc):
+                    FP[a * nc + b] = 0.0
+                ra = r0 + core[a]
+                for e in range(rp[ra], rp[ra + 1]):
                     f = vals[e]
-                    r = col[e] * n
-                    for b in range(n):
-                        FP[a * n + b] += f * P0[r + b]
-            for a in range(n):
-                for b in range(n):
-                    GT[b * n + a] = FP[a * n + b]
-            for a in range(n):
-                for b in range(n):
-                    Pp[bq + a * n + b] = 0.0
-                for e in range(rp[r0 + a], rp[r0 + a + 1]):
+                    r = ccol[e] * nc
+                    for b in range(nc):
+                        FP[a * nc + b] += f * P0[r + b]
+            for a in range(nc):
+                for b in range(nc):
+                    GT[b * nc + a] = FP[a * nc + b]
+            for a in range(nc):
+                for b in range(a, nc):
+                    Pc[a * nc + b] = 0.0
+                ra = r0 + core[a]
+                for e in range(rp[ra], rp[ra + 1]):
                     f = vals[e]
-                    r = col[e] * n
-                    for b in range(n):
-                        Pp[bq + a * n + b] += f * GT[r + b]
-            for a in range(n):  # symmetrise, (A + A^T) / 2 as predict does
-                for b in range(a + 1, n):
-                    v = 0.5 * (Pp[bq + a * n + b] + Pp[bq + b * n + a])
-                    Pp[bq + a * n + b] = v
-                    Pp[bq + b * n + a] = v
+                    r = ccol[e] * nc
+                    for b in range(a, nc):
+                        Pc[a * nc + b] += f * GT[r + b]
+            # ---- the full (symmetric) covariance: core from Pc, sizes P_s on the diagonal, 0 across
+            for a in range(nn):
+                Pp[bq + a] = 0.0
+            for a in range(nc):
+                ra = bq + core[a] * n
+                for b in range(a, nc):
+                    v = Pc[a * nc + b]
+                    Pp[ra + core[b]] = v
+                    Pp[bq + core[b] * n + core[a]] = v
+            for k in range(_SZ0, _SZ1 + 1):
+                Pp[bq + k * n + k] = P[bpf + k * n + k]
             # ---- process noise at the mixed prior: template entries, then q_omega C^T Hm C
             for e in range(q_off[j], q_off[j + 1]):
                 Pp[bq + q_flat[e]] += q[t * nq + q_par[e]] * q_coeff[e] * dtp[q_pow[e]]
@@ -970,8 +1049,14 @@ def predict_step(x: np.ndarray, P: np.ndarray, mu: np.ndarray, PI: np.ndarray, m
     if T:
         f8 = np.float64
         src = np.arange(T, dtype=np.int64) if src is None else src
+        general = np.empty(T, np.bool_)
         _jit()["predict"](_flat(x, f8), _flat(P, f8), src, _flat(mu, f8), _flat(PI, f8), _flat(mask, np.bool_),
-                   _flat(dt, f8), _flat(q, f8), *_TABLES, xp.reshape(-1), Pp.reshape(-1), c_bar.reshape(-1))
+                          _flat(dt, f8), _flat(q, f8), *_TABLES, xp.reshape(-1), Pp.reshape(-1), c_bar.reshape(-1),
+                          general)
+        if general.any():  # tracks without the shared size block (never the tracker's): the numpy reference
+            g = np.flatnonzero(general)
+            xp[g], Pp[g], c_bar[g] = predict_step(x[g], np.asarray(P)[src[g]], np.asarray(mu)[g], np.asarray(PI)[g],
+                                                  mask[g], dt[g], np.asarray(q)[g], use_numba=False)
     return xp, Pp, c_bar
 
 

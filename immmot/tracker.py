@@ -64,7 +64,7 @@ def valid_detections(det: Detections) -> np.ndarray:
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a)
+    """A read-only view of ``a`` (``a`` itself when it is read-only already)."""
     if a.flags.writeable:
         a = a.view()
         a.flags.writeable = False
@@ -280,13 +280,13 @@ def _fused_mean(x: np.ndarray, w: np.ndarray) -> np.ndarray:
         return np.zeros((0, STATE_DIM))
     xf = np.einsum("tj,tjn->tn", w, x)
     th = x[..., THETA]
-    ref = th[np.arange(T), np.argmax(w, axis=1)]
-    d = th - ref[:, None]  # wrap_angle, in place
+    ref = np.take_along_axis(th, np.argmax(w, axis=1)[:, None], axis=1)  # (T, 1)
+    d = th - ref  # wrap_angle(th - ref), in place
     d += np.pi
     np.mod(d, 2.0 * np.pi, out=d)
     d -= np.pi
     m = np.einsum("tj,tj->t", w, d)
-    m += ref
+    m += ref[:, 0]
     m += np.pi
     np.mod(m, 2.0 * np.pi, out=m)
     m -= np.pi
@@ -306,7 +306,7 @@ def _stage(track_rows: np.ndarray, det_rows: np.ndarray, cost: np.ndarray, matri
 
 def _events(ids: np.ndarray, *parts: LifecycleEvents) -> Events:
     rows = np.concatenate([e.rows for e in parts]) if parts else np.zeros(0, np.intp)
-    kinds = tuple(EVENT_NAMES[k] for e in parts for k in e.kinds)
+    kinds = tuple(EVENT_NAMES[k] for e in parts for k in e.kinds.tolist())
     reasons = tuple(r for e in parts for r in e.reasons)
     return Events(_ro(ids[rows]), kinds, reasons)
 

@@ -288,3 +288,24 @@ def test_metric_reach_is_sound_and_prunes(metric: str) -> None:
     ped = _box(w=0.6, l=0.7, h=1.7)
     dets = np.vstack([_box(x=d, w=0.6, l=0.7, h=1.7) for d in (3.0, 4.0, 4.2, 6.0)])
     np.testing.assert_array_equal(metric_reach("giou_3d", ped, dets, 1.0 - 1.69)[0], [True, True, False, False])
+
+
+@pytest.mark.parametrize("origin", [0.0, 1500.0])
+def test_compiled_bev_terms_match_the_numpy_reference(origin: float) -> None:
+    """pair_metrics' compiled BEV kernel (the default) against the numpy reference, degenerate families included."""
+    pytest.importorskip("numba")
+    rng = np.random.default_rng(3)
+    a, b = _random_pairs(rng, 3000, origin=origin)
+    b[:300, 6] = a[:300, 6] + rng.integers(-4, 5, 300) * np.pi / 2  # quarter turns, both signs
+    b[300:400] = a[300:400]
+    b[400:600, 6] = a[400:600, 6] + rng.choice([-1.0, 1.0], 200) * 10.0 ** rng.uniform(-16, -6, 200)
+    b[600:700, :2] = a[600:700, :2] + 50.0  # far apart: no intersection work
+    b[700:800, 3:6] = a[700:800, 3:6]  # touching along the heading
+    b[700:800, 6] = a[700:800, 6]
+    b[700:800, 0] = a[700:800, 0] + a[700:800, 4] * np.cos(a[700:800, 6])
+    b[700:800, 1] = a[700:800, 1] + a[700:800, 4] * np.sin(a[700:800, 6])
+    names = ("iou_bev", "giou_bev", "giou_3d")
+    got, ref = pair_metrics(a, b, names, use_numba=True), pair_metrics(a, b, names, use_numba=False)
+    for name in names:
+        np.testing.assert_allclose(got[name], ref[name], rtol=0, atol=1e-12)
+    assert pair_metrics(a[:0], b[:0], names, use_numba=True)["giou_3d"].shape == (0,)

@@ -45,9 +45,10 @@ def _class_tables() -> tuple[np.ndarray, ...]:
     return arr.markov, arr.initial, arr.mask, arr.log_mu_floor, q, R
 
 
-def _states(T: int, seed: int) -> dict:
+def _states(T: int, seed: int, shared_sizes: bool = False) -> dict:
     """Random IMM states of every class (single-model and 4-model masks), headings near +-pi,
-    turn rates on both sides of the series threshold, covariances with all correlations."""
+    turn rates on both sides of the series threshold, covariances with all correlations
+    (``shared_sizes``: except the size block, decoupled and equal in every model, as the tracker's)."""
     rng = np.random.default_rng(seed)
     PI_c, mu0_c, mask_c, floor_c, q_c, R_c = _class_tables()
     lab = rng.integers(0, len(TRACKING_CLASSES), T)
@@ -61,6 +62,10 @@ def _states(T: int, seed: int) -> dict:
     x[..., 13] = rng.normal(0, 0.5, (T, 4)) * rng.choice([0.0, 0.1, 1.0, 3.0], (T, 1))  # |omega dt| < and > 0.3
     A = rng.normal(0, 1, (T, 4, STATE_DIM, STATE_DIM)) * rng.uniform(0.05, 2, (T, 4, 1, STATE_DIM))
     P = A @ np.swapaxes(A, -1, -2) + 0.1 * np.eye(STATE_DIM)
+    if shared_sizes:
+        P[:, :, 3:6, :] = 0.0
+        P[:, :, :, 3:6] = 0.0
+        P[:, :, [3, 4, 5], [3, 4, 5]] = rng.uniform(0.01, 2.0, (T, 1, 3))
     mask = mask_c[lab]
     mu = rng.dirichlet(np.ones(4), T) * mask
     mu /= mu.sum(axis=1, keepdims=True)
@@ -98,6 +103,59 @@ def test_predict_step_src_rows_and_out_buffer() -> None:
         np.testing.assert_array_equal(buf[T:], 7.0)  # rows behind Pp untouched
         for g, r in zip(got, ref):
             close(g, r)
+
+
+def _shared_size_block(x: np.ndarray, P: np.ndarray, live: np.ndarray) -> bool:
+    """Every live slot has the sizes and size variances of the track's first live slot, and no size covariance."""
+    first = np.argmax(live, axis=1)
+    t = np.arange(len(x))
+    same_x = (x[..., 3:6] == x[t, first][:, None, 3:6]).all(axis=2)
+    diag = P[..., [3, 4, 5], [3, 4, 5]]
+    same_p = (diag == diag[t, first][:, None]).all(axis=2)
+    rows = P[..., 3:6, :].copy()
+    rows[..., [0, 1, 2], [3, 4, 5]] = 0.0
+    return bool(np.all((same_x & same_p & (rows == 0).all(axis=(2, 3)) & (np.swapaxes(rows, -1, -2) == 0).all(
+        axis=(2, 3)))[live]))
+
+
+@pytest.mark.parametrize("dt", [0.5, 0.05, 1.7])
+def test_predict_step_shared_size_block(dt: float) -> None:
+    """Tracks whose size block is decoupled and shared (all the tracker's) take the kernel's 11-component
+    path: the same results as the reference, with the structure kept exactly (through the update too);
+    the others (the random states above) are computed by the reference."""
+    s = _states(90, seed=int(dt * 100) + 1, shared_sizes=True)
+    T = len(s["x"])
+    dts = np.full(T, dt)
+    dts[::7] = 0.25
+    args = (s["x"], s["P"], s["mu"], s["PI"], s["mask"], dts, s["q"])
+    f8 = np.float64
+    xp, Pp, cb, general = np.empty((T, 4, STATE_DIM)), np.empty((T, 4, STATE_DIM, STATE_DIM)), np.empty((T, 4)), \
+        np.ones(T, bool)
+
+    def kernel_general(st: dict) -> np.ndarray:
+        """The kernel's ``general`` flags: tracks it leaves to the numpy reference."""
+        imm._jit()["predict"](imm._flat(st["x"], f8), imm._flat(st["P"], f8), np.arange(T), imm._flat(st["mu"], f8),
+                              imm._flat(st["PI"], f8), imm._flat(st["mask"], np.bool_), imm._flat(dts, f8),
+                              imm._flat(st["q"], f8), *imm._TABLES, xp.reshape(-1), Pp.reshape(-1), cb.reshape(-1),
+                              general)
+        return general.copy()
+
+    assert not kernel_general(s).any()
+    assert kernel_general(_states(T, seed=2)).all()  # correlated sizes
+    ref = imm.predict_step(*args, use_numba=False)
+    got = imm.predict_step(*args, use_numba=True)
+    for g, r in zip(got, ref):
+        close(g, r)
+    np.testing.assert_array_equal(got[1], np.swapaxes(got[1], -1, -2))
+    live = got[2] > 0
+    assert _shared_size_block(got[0], got[1], live) and not _shared_size_block(ref[0], ref[1], live)
+    rows = np.arange(0, T, 2)
+    z = got[0][rows, 0][:, MEAS_IDX] + s["rng"].normal(0, 0.5, (len(rows), MEAS_DIM))
+    R = s["R_c"][s["lab"][rows]]
+    upd = imm.update_step(*got, z, R, rows, s["floor"], s["mask"], use_numba=True)
+    assert _shared_size_block(upd[0], upd[1], live)
+    for g, r in zip(upd, imm.update_step(*ref, z, R, rows, s["floor"], s["mask"], use_numba=False)):
+        close(g, r)
 
 
 def _update_inputs(seed: int, general_R: bool = False) -> tuple:
