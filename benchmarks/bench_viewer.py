@@ -16,7 +16,8 @@ Speed, on the demo world (3 scenes x 40 key frames, ~30k LiDAR points per frame)
 
 Memory: RSS at every scene start of a 40-scene run tracked from disk with the full
 recording, with the file's footer (default; Rerun keeps its chunk index in memory until the
-file is closed) and without (``footer=False``); flat means no growth with the number of
+file is closed), with one recording per scene (``--rrd-per-scene``: each file is closed at its
+scene's end) and without a footer (``footer=False``); flat means no growth with the number of
 scenes (the slope is fitted over the scenes after the first five).
 """
 
@@ -149,11 +150,11 @@ def speed(root: Path, det_path: Path, out_dir: Path, repeat: int) -> None:
           f"{s_bg:.2f} ms on Rerun's writer threads -> {bound:.0f} frames/s when two cores are free")
 
 
-def memory(root: Path, det_path: Path, out_dir: Path, footer: bool = True) -> None:
+def memory(root: Path, det_path: Path, out_dir: Path, footer: bool = True, per_scene: bool = False) -> None:
     cfg = load_tracker_config(TRACKER_CFG)
     dets, _ = load_detections(det_path)
-    rrd = out_dir / "bench40.rrd"
-    sink = RerunSink(rrd, force=True, footer=footer)
+    rrd = out_dir / ("bench40_scenes" if per_scene else "bench40.rrd")
+    sink = RerunSink(rrd, force=True, footer=footer, per_scene=per_scene)
     samples: list[tuple[int, float]] = []
 
     class Probe:
@@ -174,14 +175,16 @@ def memory(root: Path, det_path: Path, out_dir: Path, footer: bool = True) -> No
     k = np.arange(len(rss))
     tail = slice(5, None) if len(rss) > 10 else slice(None)
     slope = np.polyfit(k[tail], rss[tail], 1)[0] if len(rss[tail]) > 1 else float("nan")
-    print(f"\n{st.scenes}-scene run from disk with the full recording{'' if footer else ', footer=False'}: "
+    size = sum(f.stat().st_size for f in sink.files)
+    mode = ", one recording per scene" if per_scene else ("" if footer else ", footer=False")
+    print(f"\n{st.scenes}-scene run from disk with the full recording{mode}: "
           f"{st.frames} frames in {dt:.1f} s "
-          f"({st.frames / dt:.1f} frames/s), .rrd {rrd.stat().st_size / 1e6:.0f} MB "
-          f"({rrd.stat().st_size / st.frames / 1e3:.0f} kB/frame)")
+          f"({st.frames / dt:.1f} frames/s), .rrd {size / 1e6:.0f} MB in {len(sink.files)} file(s) "
+          f"({size / st.frames / 1e3:.0f} kB/frame)")
     print(f"  RSS at scene starts (MB): first {rss[0]:.0f}, scene 5 {rss[min(5, len(rss) - 1)]:.0f}, "
           f"median {np.median(rss):.0f}, max {rss.max():.0f}, at close {rss[-1]:.0f}")
     print(f"  growth after scene 5: {slope:+.2f} MB per scene ({'flat' if abs(slope) < 1.0 else 'growing'}; "
-          f"{'Rerun keeps the chunk index for the footer until close' if footer else 'no footer index'})")
+          f"{'each file closed at its scene end' if per_scene else 'Rerun keeps the chunk index for the footer until close' if footer else 'no footer index'})")
     print("  per scene: " + " ".join(f"{m:.0f}" for m in rss))
 
 
@@ -201,8 +204,8 @@ def main() -> None:
         print(f"machine: {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} (busy machines give lower figures)")
         speed(*world(args.world, None), out, args.repeat)
         if args.memory:
-            for footer in (True, False):
-                memory(*world(args.memory_world, args.scenes), out, footer=footer)
+            for footer, per_scene in ((True, False), (True, True), (False, False)):
+                memory(*world(args.memory_world, args.scenes), out, footer=footer, per_scene=per_scene)
 
 
 if __name__ == "__main__":

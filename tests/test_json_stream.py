@@ -109,3 +109,57 @@ def test_memory_is_bounded_by_a_block_and_a_sample(tmp_path, monkeypatch):
     tracemalloc.stop()
     assert n > 10_000
     assert peak < 0.15 * size, (peak, size)
+
+
+# ---------------------------------------------------------------------------- tables (top-level arrays)
+
+
+@pytest.mark.parametrize("block", [1, 5, 64, 1 << 20])
+@pytest.mark.parametrize("indent", [None, 0, 3])
+def test_array_equals_json_load(tmp_path, monkeypatch, block, indent):
+    monkeypatch.setattr(json_stream, "BLOCK_CHARS", block)
+    rng = np.random.default_rng(block)
+    table = [{"token": f"t{i}", "x": float(rng.normal()), "n": int(rng.integers(-5, 5)), "ok": bool(i % 2),
+              "s": "a ] , [ \" }", "v": [1, [2, {"k": None}]]} for i in range(60)] + [7, -1.5e-7, "x", None, []]
+    p = tmp_path / "t.json"
+    p.write_text(json.dumps(table, indent=indent))
+    assert list(json_stream.stream_array(p)) == table
+    p.write_text(" [ ] ")
+    assert list(json_stream.stream_array(p)) == []
+
+
+def test_array_truncations_and_errors(tmp_path, monkeypatch):
+    monkeypatch.setattr(json_stream, "BLOCK_CHARS", 8)
+    text = json.dumps([{"token": f"t{i}", "x": [1.5, 2]} for i in range(4)])
+    p = tmp_path / "t.json"
+    for n in range(len(text)):
+        p.write_text(text[:n])
+        with pytest.raises(InputError) as info:
+            list(json_stream.stream_array(p))
+        msg = str(info.value)
+        assert msg.startswith(f"{p}: ") and "\n" not in msg
+    p.write_text('[{"a": 1},\n {"a": 2}}]')
+    with pytest.raises(InputError, match=r"expected ',' or '\]' after record 1, found '}' \(line 2, column 10\)"):
+        list(json_stream.stream_array(p))
+    p.write_text('{"a": 1}')
+    with pytest.raises(InputError, match="expected a JSON list of records"):
+        list(json_stream.stream_array(p))
+    p.write_text('[1] [2]')
+    with pytest.raises(InputError, match="text after the end of the list"):
+        list(json_stream.stream_array(p))
+
+
+def test_load_tables_keeps_only_selected_records(tmp_path):
+    from immmot.data.nuscenes_reader import load_tables
+
+    d = tmp_path / "v1.0-x"
+    d.mkdir()
+    (d / "sample_data.json").write_text(json.dumps([{"token": str(i), "ch": "LIDAR_TOP" if i % 3 == 0 else "CAM"}
+                                                    for i in range(30)]))
+    got = load_tables(tmp_path, "v1.0-x", ("sample_data",), keep={"sample_data": lambda r: r["ch"] == "LIDAR_TOP"})
+    assert [r["token"] for r in got["sample_data"]] == [str(i) for i in range(0, 30, 3)]
+    with pytest.raises(InputError, match=r"sample_data.json: record 0: missing field 'channel'"):
+        load_tables(tmp_path, "v1.0-x", ("sample_data",), keep={"sample_data": lambda r: r["channel"] == "x"})
+    (d / "ego_pose.json").write_text('[{"token": "a"}, 3]')
+    with pytest.raises(InputError, match=r"ego_pose.json: record 1: expected an object, got int"):
+        load_tables(tmp_path, "v1.0-x", ("ego_pose",))

@@ -31,6 +31,8 @@ MAX_VALUE_CHARS = 256 << 20
 rather than read further (a 500-box sample is ~0.2 MB of text)."""
 
 _WS = " \t\n\r"
+_NUMBER_CHARS = "0123456789.eE+-"
+_SEP = re.compile(r"[ \t\n\r]*([,\]])[ \t\n\r]*")
 _DECODER = json.JSONDecoder()
 
 
@@ -109,7 +111,7 @@ class _Reader:
             raise self.error("truncated or not JSON", None, f"the file ends {context}")
         if c not in chars:
             want = " or ".join(repr(x) for x in chars)
-            raise self.error(f"not a results file: expected {want} {context}, found {c!r}")
+            raise self.error(f"unexpected text: expected {want} {context}, found {c!r}")
         self.i += 1
         return c
 
@@ -120,8 +122,10 @@ class _Reader:
         while True:
             try:
                 obj, end = _DECODER.raw_decode(self.buf, self.i)
-                # a number at the very end of the buffer may continue in the next block
-                if end < len(self.buf) or self.eof or not isinstance(obj, (int, float)):
+                # a number may continue in the next block unless a character that cannot be
+                # part of it follows (`-1` of `-1.5e-7` at the end of a block)
+                if (self.eof or not isinstance(obj, (int, float))
+                        or (end < len(self.buf) and self.buf[end] not in _NUMBER_CHARS)):
                     self.i = end
                     return obj
             except json.JSONDecodeError as exc:
@@ -202,3 +206,56 @@ def stream_results(path: str | Path, key: str = "results") -> tuple[Iterator[tup
             f.close()
 
     return gen(), top
+
+
+def stream_array(path: str | Path, what: str = "record") -> Iterator[Any]:
+    """The elements of a file whose top level is a JSON array (a nuScenes table), one at a
+    time, in file order: memory is one block of text plus one element (plus what the caller
+    keeps). :class:`InputError` for a missing file, a top level that is not an array, and
+    truncated or invalid JSON, naming the file, line and column and the element's index."""
+    p = Path(path)
+    try:
+        f = open(p, encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{p}: file not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{p}: is a directory, expected a JSON file") from None
+    r = _Reader(p, f)
+    try:
+        c = r.peek()
+        if c == "":
+            raise r.error("truncated or not JSON", None, "empty file, expected a JSON list of records")
+        if c != "[":
+            raise r.error("expected a JSON list of records", None, f"found {c!r}")
+        r.i += 1
+        if r.peek() == "]":
+            r.i += 1
+            return
+        k = 0
+        scan, sep = _DECODER.scan_once, _SEP.match
+        while True:
+            # fast path: element and separator wholly inside the buffer (the C scanner, no
+            # Python per character); anything else (refill, end of file, errors) goes through
+            # the careful path of _Reader.
+            buf, i = r.buf, r.i
+            try:
+                obj, end = scan(buf, i)
+                m = sep(buf, end)
+            except (StopIteration, json.JSONDecodeError):
+                m = None
+            if m is not None and m.end() < len(buf) and not isinstance(obj, (int, float)):
+                r.i = m.end()
+                yield obj
+                if m.group(1) == "]":
+                    break
+            else:
+                yield r.value(f"{what} {k}")
+                if r.expect(",]", f"after {what} {k}") == "]":
+                    break
+            k += 1
+        if r.peek() != "":
+            raise r.error("not JSON", None, "text after the end of the list")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: truncated or not JSON (not UTF-8 text: {exc.reason})") from None
+    finally:
+        f.close()

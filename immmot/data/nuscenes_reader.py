@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from immmot.classes import CLASS_INDEX
+from immmot.data.json_stream import stream_array
 from immmot.errors import InputError
 from immmot.frames import Detections, Frame, GroundTruth
 from immmot.geometry_pose import pose_matrix, quat_to_yaw, transform_points
@@ -68,18 +69,31 @@ def _read_json(path: Path) -> Any:
         raise InputError(f"{path}: not valid JSON ({exc})") from None
 
 
-def load_tables(dataroot: str | Path, version: str, tables: tuple[str, ...]) -> dict[str, list[dict]]:
-    """Parse only the named tables of ``<dataroot>/<version>/``; table name -> list of records."""
+def load_tables(dataroot: str | Path, version: str, tables: tuple[str, ...],
+                keep: Mapping[str, Callable[[dict], bool]] | None = None) -> dict[str, list[dict]]:
+    """Parse only the named tables of ``<dataroot>/<version>/``; table name -> list of records.
+
+    Tables are streamed one record at a time (:func:`immmot.data.json_stream.stream_array`);
+    ``keep[name]``, when given, selects the records of that table to keep, so that a run on
+    one split of v1.0-trainval never holds the other splits' (or the other sensors') records
+    of the big tables (sample_data, ego_pose, sample_annotation: ~2 GB of JSON together)."""
     table_dir = _version_dir(dataroot, version)
     out: dict[str, list[dict]] = {}
     for name in tables:
         path = table_dir / f"{name}.json"
         if not path.is_file():
             raise InputError(f"nuScenes table {path} is missing")
-        data = _read_json(path)
-        if not isinstance(data, list):
-            raise InputError(f"{path}: expected a JSON list of records, got {type(data).__name__}")
-        out[name] = data
+        pred = (keep or {}).get(name)
+        rows: list[dict] = []
+        for k, rec in enumerate(stream_array(path, what="record")):
+            if not isinstance(rec, dict):
+                raise InputError(f"{path}: record {k}: expected an object, got {type(rec).__name__}")
+            try:
+                if pred is None or pred(rec):
+                    rows.append(rec)
+            except KeyError as exc:
+                raise InputError(f"{path}: record {k}: missing field {exc.args[0]!r}") from None
+        out[name] = rows
     return out
 
 
@@ -125,20 +139,26 @@ class _Index:
 
 
 def _build_index(dataroot: str | Path, version: str, scenes: list[dict], with_gt: bool) -> _Index:
-    names = ("sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor")
-    t = load_tables(dataroot, version, names + (("sample_annotation", "instance", "category") if with_gt else ()))
+    # small tables first; then the big ones streamed, keeping only this split's LIDAR_TOP
+    # records (sample_data, ego_pose) and annotations (sample_annotation)
+    t = load_tables(dataroot, version, ("sensor", "calibrated_sensor", "sample"))
     scene_tokens = {s["token"] for s in scenes}
     sample = {s["token"]: s for s in t["sample"] if s["scene_token"] in scene_tokens}
-
     lidar_sensors = {s["token"] for s in t["sensor"] if s["channel"] == CHANNEL}
     cs_matrix = {c["token"]: pose_matrix(c["translation"], c["rotation"])
                  for c in t["calibrated_sensor"] if c["sensor_token"] in lidar_sensors}
-    lidar_sd = {sd["token"]: sd for sd in t["sample_data"]
-                if sd["calibrated_sensor_token"] in cs_matrix and sd["sample_token"] in sample}
+    sd_rows = load_tables(dataroot, version, ("sample_data",), keep={
+        "sample_data": lambda sd: sd["calibrated_sensor_token"] in cs_matrix and sd["sample_token"] in sample})
+    lidar_sd = {sd["token"]: sd for sd in sd_rows["sample_data"]}
+    del sd_rows
     key_sd = {sd["sample_token"]: tok for tok, sd in lidar_sd.items() if sd["is_key_frame"]}
     pose_tokens = {sd["ego_pose_token"] for sd in lidar_sd.values()}
-    ego_pose = {p["token"]: p for p in t["ego_pose"] if p["token"] in pose_tokens}
-
+    ego_pose = {p["token"]: p for p in load_tables(dataroot, version, ("ego_pose",), keep={
+        "ego_pose": lambda p: p["token"] in pose_tokens})["ego_pose"]}
+    if with_gt:
+        t.update(load_tables(dataroot, version, ("instance", "category")))
+        t.update(load_tables(dataroot, version, ("sample_annotation",), keep={
+            "sample_annotation": lambda a: a["sample_token"] in sample}))
     anns: dict[str, list[dict]] = defaultdict(list)
     ann: dict[str, dict] = {}
     label: dict[str, int] = {}
