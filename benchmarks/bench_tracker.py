@@ -1,6 +1,9 @@
 """Whole-pipeline speed of ``Tracker.step`` (preprocess -> predict -> associate -> update -> lifecycle).
 
 Run: ``python benchmarks/bench_tracker.py [--quick] [--world DIR] [--compare DIR ...]``. A script, not a test.
+The measurements of record (JSON, tables, plots, real density, workers, memory, a per-track baseline) are
+``immmot bench speed`` (immmot/bench/speed.py, which also holds the scaling frames used here); this script
+stays for the cProfile and the ``--compare`` of two source trees.
 
 (a) world replay: the demo world of ``configs/synth_demo.yaml`` (generated into a temporary
     directory, or read from ``--world DIR`` when it exists there already) is read with the
@@ -74,65 +77,12 @@ def ensure_world(path: Path | None, tmp: str, scenes: int | None) -> Path:
     return root
 
 
-_CLASS_MIX = {  # class: (share, (w, l, h), speed mean, speed std, yaw-rate std)
-    "car": (0.50, (1.9, 4.6, 1.7), 8.0, 3.0, 0.10),
-    "pedestrian": (0.22, (0.7, 0.7, 1.75), 1.3, 0.4, 0.40),
-    "truck": (0.08, (2.5, 7.0, 3.0), 6.0, 2.0, 0.05),
-    "bicycle": (0.05, (0.6, 1.8, 1.3), 4.0, 1.0, 0.15),
-    "motorcycle": (0.05, (0.8, 2.1, 1.5), 7.0, 2.0, 0.15),
-    "bus": (0.05, (2.9, 11.0, 3.5), 6.0, 2.0, 0.05),
-    "trailer": (0.05, (2.4, 10.0, 3.8), 5.0, 2.0, 0.03),
-}
-
-
 def scaling_frames(n: int, n_frames: int, seed: int = 0) -> list:
-    """``n_frames`` frames (0.5 s apart) of ``n`` objects moving with a constant turn rate in a square
-    sized for ~200 m^2 per object, seen with noise, 10 % missed, plus ``n / 2`` clutter boxes."""
-    from immmot.classes import CLASS_INDEX
-    from immmot.frames import Detections, Frame
+    """Hand-built frames of ``n`` moving objects plus clutter: :func:`immmot.bench.speed.scaling_frames`
+    (imported here, not at the top: ``--compare`` children may run an older tree without it)."""
+    from immmot.bench.speed import scaling_frames as frames_of
 
-    rng = np.random.default_rng(seed)
-    names = list(_CLASS_MIX)
-    share = np.array([_CLASS_MIX[c][0] for c in names])
-    cls = rng.choice(len(names), size=n, p=share / share.sum())
-    size = np.array([_CLASS_MIX[names[c]][1] for c in cls]) * rng.uniform(0.9, 1.1, (n, 1))
-    speed = np.abs(np.array([rng.normal(_CLASS_MIX[names[c]][2], _CLASS_MIX[names[c]][3]) for c in cls]))
-    omega = np.array([rng.normal(0.0, _CLASS_MIX[names[c]][4]) for c in cls])
-    label = np.array([CLASS_INDEX[names[c]] for c in cls], dtype=np.int64)
-    half = 0.5 * np.sqrt(200.0 * n)
-    xy = rng.uniform(-half, half, (n, 2))
-    yaw = rng.uniform(-np.pi, np.pi, n)
-    z = 0.5 * size[:, 2]
-    dt = 0.5
-    frames = []
-    for k in range(n_frames):
-        vel = speed[:, None] * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
-        seen = rng.random(n) > 0.1
-        m = int(seen.sum())
-        boxes = np.zeros((m, 7))
-        boxes[:, :2] = xy[seen] + rng.normal(0, 0.2, (m, 2))
-        boxes[:, 2] = z[seen] + rng.normal(0, 0.1, m)
-        boxes[:, 3:6] = size[seen] * rng.normal(1.0, 0.03, (m, 3))
-        boxes[:, 6] = yaw[seen] + rng.normal(0, 0.05, m)
-        v = vel[seen] + rng.normal(0, 0.3, (m, 2))
-        score = rng.uniform(0.3, 0.95, m)
-        nc = n // 2
-        cb = np.zeros((nc, 7))
-        ci = rng.integers(0, n, nc)  # clutter: sizes of random objects at random places
-        cb[:, :2] = rng.uniform(-half, half, (nc, 2))
-        cb[:, 2] = z[ci]
-        cb[:, 3:6] = size[ci]
-        cb[:, 6] = rng.uniform(-np.pi, np.pi, nc)
-        cv = rng.normal(0, 1.0, (nc, 2))
-        cs = rng.uniform(0.02, 0.45, nc)
-        b = np.concatenate([boxes, cb])
-        b[:, 6] = (b[:, 6] + np.pi) % (2 * np.pi) - np.pi
-        det = Detections(b, np.concatenate([v, cv]), np.concatenate([score, cs]),
-                         np.concatenate([label[seen], label[ci]]))
-        frames.append(Frame(f"scale-{n}", k, dt * k, f"scale-{n}-{k}", np.eye(4), np.eye(4), det))
-        xy = xy + vel * dt
-        yaw = yaw + omega * dt
-    return frames
+    return frames_of(n, n_frames, seed)
 
 
 # ----------------------------------------------------------------------------- timing

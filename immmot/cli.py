@@ -306,6 +306,11 @@ def view(
     raise typer.Exit(view_command(rrd, web=web, web_port=web_port, data_port=data_port, open_browser=not no_browser))
 
 
+from immmot.bench.cli import bench_app  # noqa: E402
+
+app.add_typer(bench_app, name="bench")
+
+
 def main() -> None:  # pragma: no cover - entry point
     app()
 

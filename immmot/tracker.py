@@ -98,9 +98,17 @@ def _params(cfg: TrackerConfig) -> _Params:
 class Tracker:
     """IMM-MOT over a stream of frames; scenes are tracked independently."""
 
-    def __init__(self, cfg: TrackerConfig | None = None) -> None:
+    def __init__(self, cfg: TrackerConfig | None = None, *, imm_backend=None) -> None:
+        """``imm_backend``: None (the default) runs the vectorised IMM of :mod:`immmot.imm`. Otherwise an
+        object that owns the filter state itself (e.g. :class:`immmot.bench.baseline_imm.PerTrackIMM`, one
+        filterpy IMM per track, for the speed benchmark) with ``bind(params)``, ``reset()``,
+        ``predict_step`` / ``update_step`` (the signatures and in-place contracts of those of
+        :mod:`immmot.imm`) and ``commit(keep, bx, bP, bmu, label_all)`` (births appended, then rows ``keep``)."""
         self.cfg = cfg or TrackerConfig()
         self._p = _params(self.cfg)
+        self._imm = imm_backend
+        if imm_backend is not None:
+            imm_backend.bind(self._p)
         self._lc_cfg = self.cfg.lifecycle.effective()
         self._thresholds = {c: (l.dw.active, l.dw.tentative) for c, l in self._lc_cfg.items() if l.kind == "dw"}
         self._next_id = 0
@@ -122,6 +130,8 @@ class Tracker:
         self.lifecycle = LifecycleManager(self._lc_cfg)
         self.last_time: float | None = None
         self.last_index = -1
+        if self._imm is not None:
+            self._imm.reset()
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -169,8 +179,9 @@ class Tracker:
         # the predicted covariances go into a buffer with room for this frame's births behind them
         Pbuf = np.empty((T + len(kdet),) + self._P.shape[1:])
         if T:
-            xp, Pp, c_bar = predict_step(self.x, self._P, self.mu, p.PI[lab], p.mask[lab], np.full(T, dt), p.q[lab],
-                                         src=self._prow, out=Pbuf)
+            predict = predict_step if self._imm is None else self._imm.predict_step
+            xp, Pp, c_bar = predict(self.x, self._P, self.mu, p.PI[lab], p.mask[lab], np.full(T, dt), p.q[lab],
+                                    src=self._prow, out=Pbuf)
             xf = _fused_mean(xp, c_bar / c_bar.sum(axis=1, keepdims=True))  # fused prediction (means)
         else:
             xp, Pp, c_bar = self.x, Pbuf[:0], self.mu
@@ -187,8 +198,9 @@ class Tracker:
         # -- update matched rows; unmatched keep the prediction and mu = c_bar
         if T:
             z = measurements(kdet.take(cols))
-            x, _, mu, ll = update_step(xp, Pp, c_bar, z, p.R[lab[rows]], rows, p.log_floor[lab], p.mask[lab],
-                                       inplace=True)
+            update = update_step if self._imm is None else self._imm.update_step
+            x, _, mu, ll = update(xp, Pp, c_bar, z, p.R[lab[rows]], rows, p.log_floor[lab], p.mask[lab],
+                                  inplace=True)
         else:
             x, mu, ll = xp, c_bar, np.zeros((0, len(MODEL_NAMES)))
         loglik = np.full((T, len(MODEL_NAMES)), np.nan)
@@ -223,6 +235,8 @@ class Tracker:
         events = _events(ids_all, ev_step, ev_birth)
         keep = lc.compress()
         dead = ~keep
+        if self._imm is not None:
+            self._imm.commit(keep, bx, bP, bmu, label_all)
         self.ids, self.label = ids_all[keep], label_all[keep]
         self.x, self.mu = x_all[keep], mu_all[keep]
         self._P, self._prow = Pbuf, np.flatnonzero(keep)

@@ -1,0 +1,1 @@
+"""Benchmarks a user runs from the CLI: ``immmot bench accuracy`` and ``immmot bench speed``."""

@@ -1,0 +1,326 @@
+"""``immmot bench accuracy``: the paper's ablations re-run on a synthetic world fixed by seed.
+
+Parts (``--only``), each scored with the nuScenes devkit's ``TrackingEval`` on the world's
+val split:
+
+* ``table3``: the 8 combinations of DBSE / IMM / DW of the paper's table 3
+  (``configs/ablation/1_baseline.yaml`` ... ``8_full.yaml``): AMOTA, AMOTP, MOTA, MT, ML,
+  TP, FP, FN, IDS.
+* ``models`` (the paper's figure 6): per class, the IMM (row 8) against every class tracked
+  with one model, CV, CA, CTRV or CTRA (``motion.force_model``), AMOTA per class.
+* ``lifecycle`` (the paper's table 8): the paper's per-class mix (row 8) against every class
+  on the Damping Window, on max-age (count) and on max-age + confidence decay
+  (``lifecycle.override``).
+* ``dbse``: FP/(TP+FN) and FN/(TP+FN) per class without and with DBSE (rows 5 and 8, and
+  rows 1 and 2), the paper's DBSE analysis.
+* ``motion``: one-step prediction error and NIS of each model and of the IMM on the world's
+  ground-truth trajectories, by motion regime (:mod:`immmot.bench.motion_accuracy`), when
+  that module is present.
+
+Runs that resolve to the same tracker config are tracked and scored once. Runs go to
+``--workers`` processes (tracking is fast; the devkit's evaluation dominates: ~10-25 min
+per run of a 20-scene world on one core). Output in ``--out``: ``accuracy.json``,
+``accuracy.md`` and PNG plots; the folder is written under a temporary name and renamed at
+the end, and an existing one is only replaced with ``--force`` if this command made it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Callable
+
+from immmot.classes import TRACKING_CLASSES
+from immmot.errors import InputError
+
+REPO = Path(__file__).resolve().parents[2]
+ABLATION_DIR = REPO / "configs" / "ablation"
+FULL = ABLATION_DIR / "8_full.yaml"
+PARTS = ("table3", "models", "lifecycle", "dbse", "motion")
+MARKER = ".immmot-bench-accuracy"
+METRICS = ("amota", "amotp", "mota", "mt", "ml", "tp", "fp", "fn", "ids")
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One tracker configuration to track and score: a config file plus ``--set`` overrides."""
+
+    name: str
+    config: Path
+    overrides: tuple[str, ...] = ()
+
+
+def planned_runs(parts: list[str]) -> list[Run]:
+    """The runs the parts need, in table order (names are unique)."""
+    runs: list[Run] = []
+    if {"table3", "dbse", "models", "lifecycle"} & set(parts):
+        rows = sorted(ABLATION_DIR.glob("*.yaml"))
+        if "table3" not in parts and "dbse" not in parts:
+            rows = [FULL]
+        runs += [Run(p.stem, p) for p in rows]
+    if "models" in parts:
+        runs += [Run(f"single_{m}", FULL, (f"motion.force_model={m}",)) for m in ("CV", "CA", "CTRV", "CTRA")]
+    if "lifecycle" in parts:
+        runs += [Run(f"lifecycle_{k}", FULL, (f"lifecycle.override={k}",)) for k in ("dw", "count", "confidence")]
+    return runs
+
+
+def _track_and_score(run: Run, root: str, version: str, split: str, out_dir: str) -> dict:
+    """Worker: track the world's split with ``run`` and score it with the devkit."""
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    from immmot.config import load_tracker_config
+    from immmot.data.nuscenes_reader import iter_frames
+    from immmot.data.results_io import load_detections
+    from immmot.evaluate import evaluate
+    from immmot.run import ResultsSink, run_tracker
+
+    out = Path(out_dir) / "runs" / run.name
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = load_tracker_config(run.config, list(run.overrides))
+    dets, _ = load_detections(Path(root) / "detections.json")
+    sink = ResultsSink()
+    stats = run_tracker(iter_frames(root, version, split, dets), cfg, [sink])
+    res = out / "results.json"
+    sink.write(res, {"use_lidar": True, "config": str(run.config), "overrides": list(run.overrides)}, overwrite=True)
+    summ = evaluate(res, root, version, split, out)
+    res.unlink()  # tens of MB per run; metrics_summary.json / metrics_details.json stay
+
+    def row(m) -> dict:
+        return {k: float(getattr(m, k)) for k in METRICS}
+
+    return {"name": run.name, "config": str(run.config.relative_to(REPO)) if run.config.is_relative_to(REPO)
+            else str(run.config), "overrides": list(run.overrides), "fps": stats.fps_tracking,
+            "eval_seconds": summ.seconds, "overall": row(summ.overall),
+            "per_class": {c: row(m) for c, m in summ.per_class.items()}}
+
+
+def _prepare_out(out: Path, force: bool) -> Path:
+    """A fresh temporary folder beside ``out`` (renamed to ``out`` at the end)."""
+    if out.exists():
+        if not force:
+            raise InputError(f"{out}: already exists; pass --force to replace it")
+        if not (out / MARKER).exists():
+            raise InputError(f"{out}: exists and was not made by `immmot bench accuracy`; choose another --out")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    (tmp / MARKER).write_text("made by immmot bench accuracy; replaced by the next run with --force\n")
+    return tmp
+
+
+def run_accuracy(out: Path, *, scenes: int = 20, seed: int = 11, workers: int = 1, quick: bool = False,
+                 only: list[str] | None = None, force: bool = False, world: Path | None = None,
+                 echo: Callable[[str], None] = print) -> dict:
+    """Run the parts, write ``accuracy.json`` / ``accuracy.md`` / plots into ``out``; returns the JSON."""
+    parts = list(only or PARTS)
+    unknown = [p for p in parts if p not in PARTS]
+    if unknown:
+        raise InputError(f"--only: unknown part(s) {', '.join(unknown)}; parts: {', '.join(PARTS)}")
+    if quick:
+        scenes = 1
+    if scenes < 1:
+        raise InputError(f"--scenes must be >= 1, got {scenes}")
+    out = Path(out)
+    tmp = _prepare_out(out, force)
+    t_start = time.perf_counter()
+    try:
+        doc = _run(tmp, parts, scenes, seed, workers, quick, echo)
+        doc["seconds"] = time.perf_counter() - t_start
+        (tmp / "accuracy.json").write_text(json.dumps(doc, indent=1))
+        (tmp / "accuracy.md").write_text(render_markdown(doc))
+        _plots(doc, tmp)
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    echo(render_markdown(doc))
+    echo(f"wrote {out}/accuracy.json, accuracy.md and plots in {doc['seconds']:.0f} s")
+    return doc
+
+
+def _run(tmp: Path, parts: list[str], scenes: int, seed: int, workers: int, quick: bool,
+         echo: Callable[[str], None]) -> dict:
+    from immmot.synth.pipeline import VAL_SPLIT, generate, load_synth_config
+
+    over = [f"world.n_scenes={scenes}", f"world.seed={seed}", "points=false"]
+    if quick:  # one 10 s scene (20 samples): every part runs, in a few minutes on 2 cores
+        over.append("world.scene_duration_s=10")
+    wcfg = load_synth_config(REPO / "configs" / "synth_demo.yaml", over)
+    root = tmp / "world"
+    t0 = time.perf_counter()
+    g = generate(wcfg, root, overwrite=True, workers=workers)
+    echo(f"world: {scenes} scenes (seed {seed}), {g.n_samples} samples in {time.perf_counter() - t0:.0f} s")
+    doc: dict = {"world": {"scenes": scenes, "seed": seed, "samples": g.n_samples, "split": VAL_SPLIT,
+                           "annotations": g.n_annotations, "detections": g.n_detections},
+                 "machine": {"cpus": os.cpu_count(), "load_start": os.getloadavg()[0], "workers": workers},
+                 "parts": parts, "runs": {}}
+    runs = planned_runs(parts)
+    if runs:
+        echo(f"tracking and scoring {len(runs)} configurations with {workers} worker(s) "
+             f"(the devkit's evaluation dominates) ...")
+        with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+            futs = {pool.submit(_track_and_score, r, str(root), wcfg.version, VAL_SPLIT, str(tmp)): r for r in runs}
+            for f in futs:
+                r = f.result()
+                doc["runs"][r["name"]] = r
+                echo(f"  {r['name']}: AMOTA {r['overall']['amota']:.3f} ({r['eval_seconds']:.0f} s of evaluation)")
+    if "motion" in parts:
+        doc["motion"] = _motion_part(scenes, seed, quick, echo)
+    shutil.rmtree(root)  # the world is reproducible from (scenes, seed); hundreds of MB
+    doc["machine"]["load_end"] = os.getloadavg()[0]
+    return doc
+
+
+def _motion_part(scenes: int, seed: int, quick: bool, echo: Callable[[str], None]) -> dict:
+    """One-step accuracy on the synthetic world's trajectories (2 Hz key frames, the world's
+    regime labels) and, when the shipped Argoverse 2 log is present, on its real trajectories
+    (10 Hz, and thinned to the tracker's 2 Hz; regimes derived from the motion)."""
+    from immmot.bench import motion_accuracy as ma
+    from immmot.paths import shared_data_dir
+
+    echo("motion-model accuracy on the ground-truth trajectories ...")
+    out = {"synthetic": ma.motion_accuracy(ma.synthetic_trajectories(seed=seed, n_scenes=max(scenes, 2)))}
+    try:
+        logs = sorted(p for p in (shared_data_dir() / "av2").iterdir() if (p / "annotations.feather").is_file())
+    except (OSError, InputError):
+        logs = []
+    if logs and not quick:
+        out["av2_10hz"] = ma.motion_accuracy(ma.av2_trajectories(logs[0]))
+        out["av2_2hz"] = ma.motion_accuracy(ma.av2_trajectories(logs[0], every=5))
+    return out
+
+
+_MOTION_TITLES = {"synthetic": "synthetic world (2 Hz key frames, the world's regime labels)",
+                  "av2_10hz": "Argoverse 2 log (real, 10 Hz, regimes derived from the motion)",
+                  "av2_2hz": "Argoverse 2 log (real, thinned to 2 Hz)"}
+
+
+# ----------------------------------------------------------------------------- tables
+
+
+def _fmt(v: float, k: str) -> str:
+    if v != v:  # NaN
+        return "-"
+    return f"{v:.3f}" if k in ("amota", "amotp", "mota") else f"{v:.0f}"
+
+
+def _has(doc: dict, *names: str) -> bool:
+    return all(n in doc["runs"] for n in names)
+
+
+def render_markdown(doc: dict) -> str:
+    """All tables of the results, as markdown."""
+    w = doc["world"]
+    lines = [f"# immmot bench accuracy: {w['scenes']} synthetic scenes (seed {w['seed']}), split {w['split']}, "
+             f"{w['samples']} samples", ""]
+    runs = doc["runs"]
+    head = ["AMOTA", "AMOTP", "MOTA", "MT", "ML", "TP", "FP", "FN", "IDS"]
+    rows3 = [n for n in sorted(runs) if n[:1].isdigit()]
+    if "table3" in doc["parts"] and rows3:
+        lines += ["## Table 3: DBSE / IMM / DW", "", "| row | config | " + " | ".join(head) + " |",
+                  "|" + "---|" * (len(head) + 2)]
+        for n in rows3:
+            o = runs[n]["overall"]
+            lines.append(f"| {n.split('_')[0]} | {n} | " + " | ".join(_fmt(o[k], k) for k in METRICS) + " |")
+        lines.append("")
+    if "models" in doc["parts"] and _has(doc, "8_full"):
+        names = ["8_full"] + [f"single_{m}" for m in ("CV", "CA", "CTRV", "CTRA") if f"single_{m}" in runs]
+        lines += ["## Figure 6: AMOTA per class, IMM against one model for every class", "",
+                  "| class | " + " | ".join("IMM (row 8)" if n == "8_full" else n.split("_")[1] for n in names) + " |",
+                  "|" + "---|" * (len(names) + 1)]
+        for c in TRACKING_CLASSES:
+            vals = [runs[n]["per_class"].get(c, {}).get("amota", float("nan")) for n in names]
+            lines.append(f"| {c} | " + " | ".join(_fmt(v, "amota") for v in vals) + " |")
+        vals = [runs[n]["overall"]["amota"] for n in names]
+        lines += ["| **all** | " + " | ".join(_fmt(v, "amota") for v in vals) + " |", ""]
+    if "lifecycle" in doc["parts"] and _has(doc, "8_full"):
+        names = ["8_full"] + [f"lifecycle_{k}" for k in ("dw", "count", "confidence") if f"lifecycle_{k}" in runs]
+        label = {"8_full": "paper's per-class mix (row 8)", "lifecycle_dw": "DW for every class",
+                 "lifecycle_count": "max-age (count) for every class",
+                 "lifecycle_confidence": "max-age + confidence for every class"}
+        lines += ["## Table 8: lifecycles (IMM and DBSE on)", "", "| lifecycle | " + " | ".join(head) + " |",
+                  "|" + "---|" * (len(head) + 1)]
+        for n in names:
+            o = runs[n]["overall"]
+            lines.append(f"| {label[n]} | " + " | ".join(_fmt(o[k], k) for k in METRICS) + " |")
+        lines.append("")
+    if "dbse" in doc["parts"]:
+        pairs = [(a, b) for a, b in (("5_imm_dw", "8_full"), ("1_baseline", "2_dbse")) if _has(doc, a, b)]
+        for a, b in pairs:
+            lines += [f"## DBSE analysis: {a} (without) vs {b} (with)", "",
+                      "| class | FP/(TP+FN) without | with | FN/(TP+FN) without | with |", "|---|---|---|---|---|"]
+            for c in TRACKING_CLASSES + ("all",):
+                r = [runs[n]["overall"] if c == "all" else runs[n]["per_class"].get(c) for n in (a, b)]
+                if any(x is None for x in r):
+                    continue
+                gt = [x["tp"] + x["fn"] for x in r]
+                fp = [x["fp"] / g if g else float("nan") for x, g in zip(r, gt)]
+                fn = [x["fn"] / g if g else float("nan") for x, g in zip(r, gt)]
+                lines.append(f"| {c} | {fp[0]:.3f} | {fp[1]:.3f} | {fn[0]:.3f} | {fn[1]:.3f} |")
+            lines.append("")
+    motion = doc.get("motion")
+    if motion:
+        from immmot.bench import motion_accuracy as ma
+
+        lines += ["## Motion models: one-step prediction on ground-truth trajectories", ""]
+        for key, res in motion.items():
+            lines += [ma.render_markdown(res, title=_MOTION_TITLES.get(key, key)), ""]
+    return "\n".join(lines)
+
+
+def _plots(doc: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    runs = doc["runs"]
+    rows3 = [n for n in sorted(runs) if n[:1].isdigit()]
+    if rows3:
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        ax.bar(range(len(rows3)), [runs[n]["overall"]["amota"] for n in rows3], color="#4c72b0")
+        ax.set_xticks(range(len(rows3)), rows3, rotation=30, ha="right")
+        ax.set_ylabel("AMOTA")
+        ax.set_title("Table 3: DBSE / IMM / DW")
+        fig.tight_layout()
+        fig.savefig(out / "table3_amota.png", dpi=120)
+        plt.close(fig)
+    names = ["8_full"] + [f"single_{m}" for m in ("CV", "CA", "CTRV", "CTRA")]
+    if all(n in runs for n in names):
+        fig, ax = plt.subplots(figsize=(9, 3.8))
+        x = np.arange(len(TRACKING_CLASSES))
+        wd = 0.8 / len(names)
+        for k, n in enumerate(names):
+            ax.bar(x + (k - 2) * wd, [runs[n]["per_class"].get(c, {}).get("amota", np.nan) for c in TRACKING_CLASSES],
+                   wd, label="IMM" if n == "8_full" else n.split("_")[1])
+        ax.set_xticks(x, TRACKING_CLASSES)
+        ax.set_ylabel("AMOTA")
+        ax.set_title("Figure 6: IMM vs one model per class")
+        ax.legend(ncol=5, fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "models_amota.png", dpi=120)
+        plt.close(fig)
+    motion = doc.get("motion")
+    if motion:
+        from immmot.bench import motion_accuracy as ma
+
+        for key, res in motion.items():
+            ma.plot_position_rmse(res, out / f"motion_rmse_{key}.png", title=_MOTION_TITLES.get(key, key))
+
+
+def main() -> None:  # pragma: no cover - `python -m immmot.bench.accuracy`
+    from immmot.bench.cli import bench_app
+
+    sys.argv.insert(1, "accuracy")
+    bench_app()
