@@ -34,14 +34,32 @@ DEMO_RECORDING = Path("recordings/demo.rrd")
 
 def make_sink(rrd: str | os.PathLike | None, *, connect: str | None = None, points: bool = True,
               ghosts: bool = True, force: bool = False, recording_name: str | None = None, footer: bool = True,
-              per_scene: bool = False):
-    """A RerunSink for ``--rrd`` / ``--connect`` (None when neither is given).
+              per_scene: bool = False, writer_process: bool | None = None):
+    """The recording sink for ``--rrd`` / ``--connect`` (None when neither is given).
+
+    ``per_scene`` (``--rrd-per-scene``): written by a fresh writer process per scene
+    (:class:`viewer.process_sink.RecordingProcess`), so that no process keeps Rerun's
+    per-chunk memory longer than one scene and the tracking process stays flat.
+
+    One file: written in the tracking process (:class:`viewer.logger.RerunSink`) unless
+    ``writer_process=True``. Measured on the 2-core machine under load (benchmarks/
+    bench_viewer.py): a writer process takes 2.3 of the 3.8 ms/frame of recording work off
+    the tracking thread and keeps the tracking process flat, but it costs ~6 ms/frame more
+    CPU in all (pickling, unpickling) and the one writer's memory grows as the tracker's
+    would (Rerun's index of the chunks written): 54 vs 67 frames/s in memory, 43 vs 49 from
+    disk when no core is free; ~100 vs ~90 frames/s estimated with two free cores. Long runs
+    that must stay flat use ``per_scene``. ``--connect`` (live gRPC) is always in-process.
 
     Raises :class:`immmot.errors.InputError` (printed by the CLI as one ``error:`` line) for
     an existing recording without ``force``, a path not ending in .rrd, or a bad URL.
     """
     if rrd is None and connect is None:
         return None
+    if connect is None and (per_scene if writer_process is None else writer_process):
+        from viewer.process_sink import RecordingProcess
+
+        return RecordingProcess(rrd, points=points, ghosts=ghosts, force=force, recording_name=recording_name,
+                                footer=footer, per_scene=per_scene)
     from viewer.logger import RerunSink
 
     return RerunSink(rrd, connect=connect, points=points, ghosts=ghosts, force=force,
@@ -60,8 +78,13 @@ def recording_summary(sink) -> str:
         size = sum(f.stat().st_size for f in sink.files if f.exists())
         what = (f"{sink.path}/ ({len(sink.files)} recordings, one per scene" if sink.per_scene
                 else f"{sink.path} ({sink.frames_logged} frames")
-        parts.append(f"wrote {what}, {size / 1e6:.1f} MB, "
-                     f"{1e3 * sink.seconds / max(sink.frames_logged, 1):.1f} ms/frame of logging); "
+        n = max(sink.frames_logged, 1)
+        if hasattr(sink, "writer_seconds"):  # written by writer processes
+            cost = (f"{1e3 * sink.writer_seconds / n:.1f} ms/frame of logging in the writer process"
+                    f"{'es' if sink.per_scene else ''}, {1e3 * sink.seconds / n:.1f} ms/frame in the tracker's")
+        else:
+            cost = f"{1e3 * sink.seconds / n:.1f} ms/frame of logging"
+        parts.append(f"wrote {what}, {size / 1e6:.1f} MB, {cost}); "
                      f"open it with `immmot view {sink.path}` (or `--web` without a display)")
     if sink.connect is not None:
         parts.append(f"streamed {sink.frames_logged} frames to {sink.connect}")

@@ -42,11 +42,8 @@ passes ``rerun rrd verify`` and holds every frame handed to :meth:`RerunSink.on_
 from __future__ import annotations
 
 import collections
-import contextlib
 import os
-import signal
 import sys
-import threading
 import time
 import uuid
 import warnings
@@ -64,36 +61,15 @@ from immmot.state import MODEL_NAMES
 from viewer import _arrow as A
 from viewer import entities as E
 from viewer import style as S
+from viewer._common import reserve_file as _reserve_file
+from viewer._common import reserve_folder as _reserve_folder
+from viewer._common import safe_name as _safe_name
+from viewer._common import sigint_deferred as _sigint_deferred
 from viewer.blueprint import default_blueprint
 from viewer.gt_match import GT_FN, GT_TP, GTMatcher
 
 DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
 _F32 = np.float32
-
-
-def _safe_name(name: str) -> str:
-    """A file name for a scene name: letters, digits, '.', '_' and '-' kept, the rest '_'."""
-    out = "".join(c if c.isalnum() or c in "._-" else "_" for c in name).strip(".")
-    return out or "scene"
-
-
-def _reserve_folder(path: Path, force: bool) -> None:
-    """The folder of a per-scene run: created, or empty, or (``force``) its .rrd files removed."""
-    if path.suffix == ".rrd":
-        raise InputError(f"{path}: one recording per scene needs a folder, not a .rrd file name")
-    if path.exists() and not path.is_dir():
-        raise InputError(f"{path}: exists and is not a folder")
-    if path.is_dir():
-        entries = list(path.iterdir())
-        if entries and not force:
-            raise InputError(f"{path}: folder exists and is not empty; pass --force to replace its recordings")
-        others = [e.name for e in entries if e.suffix != ".rrd"]
-        if others:
-            raise InputError(f"{path}: holds files that are not recordings ({', '.join(sorted(others)[:3])}); "
-                             "choose another folder")
-        for e in entries:
-            e.unlink()
-    path.mkdir(parents=True, exist_ok=True)
 
 
 def grpc_url(connect: str) -> str:
@@ -132,34 +108,6 @@ def _heap_trimmer() -> Callable[[], None]:
 
 _trim_heap = _heap_trimmer()
 TRIM_EVERY_BATCHES = 20  # also within long scenes
-
-
-@contextlib.contextmanager
-def _sigint_deferred():
-    """Hold a Ctrl-C (SIGINT) until the block is done, then raise it as usual.
-
-    Sending a batch or closing the file is never cut in half: an interrupt arriving then
-    is raised right after, when the sink is consistent again and ``close()`` can finish the
-    recording. Only possible in the main thread (elsewhere there is no SIGINT to hold).
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught: list[tuple] = []
-    try:
-        old = signal.signal(signal.SIGINT, lambda *a: caught.append(a))
-    except ValueError:  # not the main interpreter
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, old)
-        if caught:
-            if callable(old):
-                old(*caught[0])
-            elif old == signal.SIG_DFL:
-                raise KeyboardInterrupt
 
 
 def check_listening(url: str, timeout: float = 1.5) -> None:
@@ -288,13 +236,16 @@ class RerunSink:
     opening its file (``immmot view <path>`` opens them all, one recording each). The folder
     must be new or empty (``force``: its ``.rrd`` files are replaced). Files only (no
     ``connect``).
+
+    ``first_frame``: number of the first frame on the ``frame`` timeline (for a recording
+    that continues a run, as the writer processes of :mod:`viewer.process_sink` do).
     """
 
     def __init__(self, path: str | os.PathLike | None, *, app_id: str = "immmot", connect: str | None = None,
                  points: bool = True, ghosts: bool = True, force: bool = False, trail_length: int = 10,
                  batch_frames: int | None = None, series_min_hits: int = 3, gt_distance: float = 2.0,
                  recording_name: str | None = None, model_names: tuple[str, ...] = MODEL_NAMES,
-                 footer: bool = True, per_scene: bool = False) -> None:
+                 footer: bool = True, per_scene: bool = False, first_frame: int = 0) -> None:
         if path is None and connect is None:
             raise ValueError("RerunSink needs a path, a connect URL, or both")
         if per_scene and (path is None or connect is not None):
@@ -315,7 +266,7 @@ class RerunSink:
         self._model_colors = [S.pack1(c) for c in S.model_colors(self.model_names)]
         self._gt = GTMatcher(gt_distance)
         self._closed = False
-        self._frame_no = 0
+        self._first_frame = self._frame_no = int(first_frame)
         self._scene: _Scene | None = None
         self._scenes_seen: list[tuple[str, int, int]] = []  # (name, first frame, last frame)
         self._trail_hist: collections.deque = collections.deque(maxlen=self.trail_length - 1)
@@ -333,19 +284,7 @@ class RerunSink:
         if self.path is not None and self.per_scene:
             _reserve_folder(self.path, force)
         elif self.path is not None:
-            if self.path.suffix != ".rrd":
-                raise InputError(f"{self.path}: a Rerun recording must end in .rrd")
-            if self.path.is_dir():
-                raise InputError(f"{self.path}: is a directory")
-            if self.path.exists() and not force:
-                raise InputError(f"{self.path}: already exists; pass --force to overwrite it")
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            if not force:
-                try:  # reserve the name atomically against a concurrent run
-                    with open(self.path, "xb"):
-                        pass
-                except FileExistsError:
-                    raise InputError(f"{self.path}: already exists; pass --force to overwrite it") from None
+            _reserve_file(self.path, force)  # .rrd, no overwrite without force, folders created
 
         self.rec: rr.RecordingStream | None = None
         if self.per_scene:
@@ -487,7 +426,7 @@ class RerunSink:
     @property
     def frames_logged(self) -> int:
         """Frames handed to :meth:`on_frame` (all of them are in the recording once closed)."""
-        return self._frame_no
+        return self._frame_no - self._first_frame
 
     # ------------------------------------------------------------------ scenes
 
