@@ -254,10 +254,13 @@ class Tracker:
         dead_x = _fused_mean(x_all[dead], mu_all[dead] / np.maximum(mu_all[dead].sum(axis=1, keepdims=True), 1e-300))
         self.last_time = frame.timestamp
         self.last_index = frame.index
-        t_end = clock()
-
+        # the report's per-stage records (cost matrices over all raw detections) count as "report"
         stage_costs = (asc.cost_stage1, asc.cost_stage2)
         s1, s2 = asc.stage == 1, asc.stage == 2
+        st1 = _stage(rows[s1], kept[cols[s1]], asc.cost[s1], stage_costs[0], kept, N)
+        st2 = _stage(rows[s2], kept[cols[s2]], asc.cost[s2], stage_costs[1], kept, N)
+        t_end = clock()
+
         report = FrameReport(
             frame=frame,
             model_names=MODEL_NAMES,
@@ -265,8 +268,7 @@ class Tracker:
             pred_id=_ro(ids_all[:T]), pred_label=_ro(lab), pred_box=_ro(pred_box),
             pred_model_box=_ro(pred_model_box), pred_velocity=_ro(xf[:, [VX, VY]]),
             mu_prior=_ro(c_bar), model_mask=_ro(p.mask[lab]),
-            stage1=_stage(rows[s1], kept[cols[s1]], asc.cost[s1], stage_costs[0], kept, N),
-            stage2=_stage(rows[s2], kept[cols[s2]], asc.cost[s2], stage_costs[1], kept, N),
+            stage1=st1, stage2=st2,
             matched_det=_ro(matched_det), match_stage=_ro(match_stage), loglik=_ro(loglik), mu_post=_ro(mu),
             track_id=_ro(self.ids), track_label=_ro(self.label), track_box=_ro(xpost[:, BOX_IDX]),
             track_velocity=_ro(xpost[:, [VX, VY]]), track_mu=_ro(self.mu),

@@ -409,8 +409,12 @@ def test_sigint_while_a_batch_is_being_sent_is_held_until_it_is_complete(world, 
         return real(*a, **kw)
 
     sink.rec.send_columns = send_columns
-    with pytest.raises(KeyboardInterrupt):
-        run_tracker(frames, load_tracker_config(TRACKER_CFG), [keep, sink])
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)  # as in a terminal, even if inherited ignored
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_tracker(frames, load_tracker_config(TRACKER_CFG), [keep, sink])
+    finally:
+        signal.signal(signal.SIGINT, old)
     n = sink.frames_logged
     assert calls["at"] == n == 20  # raised right after the frame whose batch it interrupted
     assert _verify(path).returncode == 0
@@ -423,6 +427,10 @@ def test_sigint_while_a_batch_is_being_sent_is_held_until_it_is_complete(world, 
 
 
 CHILD = textwrap.dedent("""
+    import signal
+    # a terminal's process: Ctrl-C raises KeyboardInterrupt, whatever the test runner's disposition
+    # (a shell's background jobs start with SIGINT ignored, and the child would inherit that)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     import os, sys, time
     os.environ["CI"] = "1"
     from immmot.config import load_tracker_config

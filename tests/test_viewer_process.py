@@ -160,6 +160,10 @@ def test_a_killed_writer_gives_a_clear_error_not_a_hang(reports, tmp_path, when)
 
 
 CHILD = textwrap.dedent("""
+    import signal
+    # a terminal's process: Ctrl-C raises KeyboardInterrupt, whatever the test runner's disposition
+    # (a shell's background jobs start with SIGINT ignored, and the child would inherit that)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     import dataclasses, os, sys, time
     os.environ["CI"] = "1"
     from immmot.config import load_tracker_config
