@@ -701,3 +701,15 @@ def test_per_scene_interrupt_leaves_finished_scenes_and_the_current_one(world, t
     for f, want in zip(sink.files, (list(range(12)), list(range(12, 17)))):
         assert _verify(f).returncode == 0
         assert sorted(_rows(f, "/world/tracks", "Boxes3D:centers")) == want
+
+
+def test_per_scene_repeated_scene_name_gets_its_own_file(world, tmp_path):
+    import dataclasses
+
+    _, _, _, frames = world
+    names = ["a", "b", "a"]
+    run = [dataclasses.replace(f, scene=names[k // 6], index=k % 6, points=None) for k, f in enumerate(frames[:18])]
+    sink = RerunSink(tmp_path / "rep", per_scene=True)
+    run_tracker(run, load_tracker_config(TRACKER_CFG), [sink])
+    assert [f.name for f in sink.files] == ["a.rrd", "b.rrd", "a-2.rrd"]
+    assert sorted(_rows(sink.files[2], "/world/tracks", "Boxes3D:centers")) == list(range(12, 18))

@@ -409,6 +409,10 @@ class RerunSink:
         self._close_stream()
         _trim_heap()
         path = self.path / f"{_safe_name(scene)}.rrd"
+        k = 2
+        while path in self.files:  # a scene name seen again in this run: never overwrite its file
+            path = self.path / f"{_safe_name(scene)}-{k}.rrd"
+            k += 1
         self.recording_id = str(uuid.uuid4())
         self.rec = rr.RecordingStream(self._app_id, recording_id=self.recording_id)
         self.rec.save(path, default_blueprint=self._bp, write_footer=self._footer)
