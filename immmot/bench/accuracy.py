@@ -30,7 +30,6 @@ import dataclasses
 import json
 import os
 import shutil
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -45,6 +44,8 @@ FULL = ABLATION_DIR / "8_full.yaml"
 PARTS = ("table3", "models", "lifecycle", "dbse", "motion")
 MARKER = ".immmot-bench-accuracy"
 METRICS = ("amota", "amotp", "mota", "mt", "ml", "tp", "fp", "fn", "ids")
+SINGLE_MODELS = ("CV", "CA", "CTRV", "CTRA")  # figure 6: every class on one of these
+LIFECYCLES = ("dw", "count", "confidence")  # table 8: every class on one of these
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,9 +66,9 @@ def planned_runs(parts: list[str]) -> list[Run]:
             rows = [FULL]
         runs += [Run(p.stem, p) for p in rows]
     if "models" in parts:
-        runs += [Run(f"single_{m}", FULL, (f"motion.force_model={m}",)) for m in ("CV", "CA", "CTRV", "CTRA")]
+        runs += [Run(f"single_{m}", FULL, (f"motion.force_model={m}",)) for m in SINGLE_MODELS]
     if "lifecycle" in parts:
-        runs += [Run(f"lifecycle_{k}", FULL, (f"lifecycle.override={k}",)) for k in ("dw", "count", "confidence")]
+        runs += [Run(f"lifecycle_{k}", FULL, (f"lifecycle.override={k}",)) for k in LIFECYCLES]
     return runs
 
 
@@ -214,6 +215,11 @@ def _fmt(v: float, k: str) -> str:
     return f"{v:.3f}" if k in ("amota", "amotp", "mota") else f"{v:.0f}"
 
 
+def _cells(o: dict) -> str:
+    """The METRICS of one run's ``overall`` as markdown cells."""
+    return " | ".join(_fmt(o[k], k) for k in METRICS)
+
+
 def _has(doc: dict, *names: str) -> bool:
     return all(n in doc["runs"] for n in names)
 
@@ -224,17 +230,16 @@ def render_markdown(doc: dict) -> str:
     lines = [f"# immmot bench accuracy: {w['scenes']} synthetic scenes (seed {w['seed']}), split {w['split']}, "
              f"{w['samples']} samples", ""]
     runs = doc["runs"]
-    head = ["AMOTA", "AMOTP", "MOTA", "MT", "ML", "TP", "FP", "FN", "IDS"]
+    head = [k.upper() for k in METRICS]
     rows3 = [n for n in sorted(runs) if n[:1].isdigit()]
     if "table3" in doc["parts"] and rows3:
         lines += ["## Table 3: DBSE / IMM / DW", "", "| row | config | " + " | ".join(head) + " |",
                   "|" + "---|" * (len(head) + 2)]
         for n in rows3:
-            o = runs[n]["overall"]
-            lines.append(f"| {n.split('_')[0]} | {n} | " + " | ".join(_fmt(o[k], k) for k in METRICS) + " |")
+            lines.append(f"| {n.split('_')[0]} | {n} | {_cells(runs[n]['overall'])} |")
         lines.append("")
     if "models" in doc["parts"] and _has(doc, "8_full"):
-        names = ["8_full"] + [f"single_{m}" for m in ("CV", "CA", "CTRV", "CTRA") if f"single_{m}" in runs]
+        names = ["8_full"] + [f"single_{m}" for m in SINGLE_MODELS if f"single_{m}" in runs]
         lines += ["## Figure 6: AMOTA per class, IMM against one model for every class", "",
                   "| class | " + " | ".join("IMM (row 8)" if n == "8_full" else n.split("_")[1] for n in names) + " |",
                   "|" + "---|" * (len(names) + 1)]
@@ -244,15 +249,14 @@ def render_markdown(doc: dict) -> str:
         vals = [runs[n]["overall"]["amota"] for n in names]
         lines += ["| **all** | " + " | ".join(_fmt(v, "amota") for v in vals) + " |", ""]
     if "lifecycle" in doc["parts"] and _has(doc, "8_full"):
-        names = ["8_full"] + [f"lifecycle_{k}" for k in ("dw", "count", "confidence") if f"lifecycle_{k}" in runs]
+        names = ["8_full"] + [f"lifecycle_{k}" for k in LIFECYCLES if f"lifecycle_{k}" in runs]
         label = {"8_full": "paper's per-class mix (row 8)", "lifecycle_dw": "DW for every class",
                  "lifecycle_count": "max-age (count) for every class",
                  "lifecycle_confidence": "max-age + confidence for every class"}
         lines += ["## Table 8: lifecycles (IMM and DBSE on)", "", "| lifecycle | " + " | ".join(head) + " |",
                   "|" + "---|" * (len(head) + 1)]
         for n in names:
-            o = runs[n]["overall"]
-            lines.append(f"| {label[n]} | " + " | ".join(_fmt(o[k], k) for k in METRICS) + " |")
+            lines.append(f"| {label[n]} | {_cells(runs[n]['overall'])} |")
         lines.append("")
     if "dbse" in doc["parts"]:
         pairs = [(a, b) for a, b in (("5_imm_dw", "8_full"), ("1_baseline", "2_dbse")) if _has(doc, a, b)]
@@ -296,7 +300,7 @@ def _plots(doc: dict, out: Path) -> None:
         fig.tight_layout()
         fig.savefig(out / "table3_amota.png", dpi=120)
         plt.close(fig)
-    names = ["8_full"] + [f"single_{m}" for m in ("CV", "CA", "CTRV", "CTRA")]
+    names = ["8_full"] + [f"single_{m}" for m in SINGLE_MODELS]
     if all(n in runs for n in names):
         fig, ax = plt.subplots(figsize=(9, 3.8))
         x = np.arange(len(TRACKING_CLASSES))
@@ -318,9 +322,3 @@ def _plots(doc: dict, out: Path) -> None:
         for key, res in motion.items():
             ma.plot_position_rmse(res, out / f"motion_rmse_{key}.png", title=_MOTION_TITLES.get(key, key))
 
-
-def main() -> None:  # pragma: no cover - `python -m immmot.bench.accuracy`
-    from immmot.bench.cli import bench_app
-
-    sys.argv.insert(1, "accuracy")
-    bench_app()

@@ -50,6 +50,16 @@ def _cut_short(text: str, exc: json.JSONDecodeError) -> bool:
     return tail == "" or any(lit.startswith(tail) for lit in _LITERALS) or bool(_PARTIAL_NUMBER.fullmatch(tail))
 
 
+def open_text(path: Path):
+    """``path`` opened as UTF-8 text; InputError naming the file when it is absent or a folder."""
+    try:
+        return open(path, encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a directory, expected a JSON file") from None
+
+
 class _Reader:
     """A text buffer over a file with an absolute position, refilled on demand."""
 
@@ -148,12 +158,7 @@ def stream_results(path: str | Path, key: str = "results") -> tuple[Iterator[tup
     ``key`` member (after the whole file is read), a ``key`` that is not an object, and
     truncated or invalid JSON."""
     p = Path(path)
-    try:
-        f = open(p, encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{p}: file not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{p}: is a directory, expected a JSON file") from None
+    f = open_text(p)
     top: dict[str, Any] = {}
 
     def gen() -> Iterator[tuple[str, Any]]:
@@ -214,12 +219,7 @@ def stream_array(path: str | Path, what: str = "record") -> Iterator[Any]:
     keeps). :class:`InputError` for a missing file, a top level that is not an array, and
     truncated or invalid JSON, naming the file, line and column and the element's index."""
     p = Path(path)
-    try:
-        f = open(p, encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{p}: file not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{p}: is a directory, expected a JSON file") from None
+    f = open_text(p)
     r = _Reader(p, f)
     try:
         c = r.peek()

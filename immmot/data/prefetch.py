@@ -72,6 +72,6 @@ def prefetch(items: Iterable[T], depth: int = 4, *, name: str = "immmot-prefetch
     finally:
         stop.set()
         th.join()
-        close = getattr(items, "close", None)
-        if close is not None and not th.is_alive():
+        close = getattr(items, "close", None)  # the producer has ended: safe to close from here
+        if close is not None:
             close()

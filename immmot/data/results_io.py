@@ -44,7 +44,7 @@ from typing import IO, Any, Iterable, Mapping
 import numpy as np
 
 from immmot.classes import CLASS_INDEX, TRACKING_CLASSES
-from immmot.data.json_stream import stream_results
+from immmot.data.json_stream import open_text, stream_results
 from immmot.errors import InputError
 from immmot.geometry_pose import quat_to_yaw, yaw_to_quat
 from immmot.frames import BOX_DIM, Detections
@@ -362,12 +362,8 @@ def write_tracking_results(path: str | os.PathLike, results: Mapping[str, TrackB
 def read_json(path: Path) -> Any:
     """Parse a JSON file; InputError naming the file on absence, truncation or non-JSON text."""
     try:
-        with open(path, encoding="utf-8") as f:  # text mode: no extra bytes copy of a large file
+        with open_text(path) as f:  # text mode: no extra bytes copy of a large file
             return json.load(f)
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, expected a JSON file") from None
     except json.JSONDecodeError as exc:
         raise InputError(f"{path}: truncated or not JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})") from None
     except UnicodeDecodeError as exc:
