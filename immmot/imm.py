@@ -388,6 +388,17 @@ def update(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: 
     return x, P, floor_probabilities(mu, floor, active), ll
 
 
+def _init_means(z: np.ndarray, mu0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Means ``x (K, M, n)`` (``x[MEAS_IDX] = z`` in every slot, the rest 0) and renormalised ``mu (K, M)``."""
+    z = np.asarray(z, dtype=float)
+    K = z.shape[0]
+    x1 = np.zeros((K, STATE_DIM))
+    x1[:, MEAS_IDX] = z
+    x1[:, THETA] = wrap(x1[:, THETA])
+    mu = np.asarray(mu0, dtype=float)
+    return np.repeat(x1[:, None, :], M_MODELS, axis=1), mu / np.sum(mu, axis=1, keepdims=True)
+
+
 def init_state(z: np.ndarray, P0_diag: np.ndarray, mu0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """New tracks from measurements: every model starts at ``x[MEAS_IDX] = z`` (others 0), ``P = diag``.
 
@@ -395,16 +406,10 @@ def init_state(z: np.ndarray, P0_diag: np.ndarray, mu0: np.ndarray) -> tuple[np.
     ``mu0 (K, M)`` initial probabilities (zeros for masked models). Returns ``x (K, M, n),
     P (K, M, n, n), mu (K, M)`` with ``mu`` renormalised.
     """
-    z = np.asarray(z, dtype=float)
-    K = z.shape[0]
-    x1 = np.zeros((K, STATE_DIM))
-    x1[:, MEAS_IDX] = z
-    x1[:, THETA] = wrap(x1[:, THETA])
-    x = np.repeat(x1[:, None, :], M_MODELS, axis=1)
+    x, mu = _init_means(z, mu0)
+    K = x.shape[0]
     P = np.zeros((K, M_MODELS, STATE_DIM, STATE_DIM))
     P.reshape(K, M_MODELS, STATE_DIM * STATE_DIM)[:, :, :: STATE_DIM + 1] = np.asarray(P0_diag, dtype=float)[:, None]
-    mu = np.asarray(mu0, dtype=float)
-    mu = mu / np.sum(mu, axis=1, keepdims=True)
     return x, P, mu
 
 
@@ -437,31 +442,31 @@ def _tri_inv(L: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 # --------------------------------------------------------------------------- compiled IMM cycle
 #
-# The tracker's hot path (predict_step, update_step): one call for mixing + every model's
-# prediction over all tracks, one call for the update of the matched rows. The kernels compute
-# what mix -> predict and update above compute (same formulas, same order of the steps; results
-# agree to rounding, tests/test_imm_kernels.py checks 1e-10), per track in small scratch arrays
-# instead of numpy passes over (T, M, 14, 14) stacks, and with structure the numpy code cannot
-# use cheaply:
+# The tracker's hot path: one call for mixing + every model's prediction over all tracks, one call
+# for the update of the matched rows. The kernels compute what mix -> predict and update above
+# compute (same formulas, same order of the steps; results agree to rounding,
+# tests/test_imm_kernels.py checks 1e-10), per track in small scratch arrays instead of numpy
+# passes over (T, M, 14, 14) stacks, and with structure the numpy code cannot use cheaply:
+#  * compact covariances (:class:`CompactCov`): the size block (w, l, h) is decoupled from the
+#    other 11 components ("core") and shared by the live models, exactly: newborn tracks have it,
+#    F is the identity on the sizes, Q adds the same q_size dt to every model, R is diagonal, and
+#    the mixture of equal sizes with weights summing to 1 is that size. So a track's covariances
+#    are kept as M core blocks (11 x 11) plus 3 shared size variances: 487 numbers instead of
+#    784, read and written contiguously (the kernels are bound by moving covariances through the
+#    caches as much as by arithmetic: 6.3 kB per track in the full layout);
 #  * F is sparse: kept as CSR (13 / 22 / 37 / 40 non-zeros for CV / CA / CTRV / CTRA instead of
-#    196), so F P F^T costs 2 nnz(F) 14 multiply-adds instead of 2 x 14^3, and f(x) = Phi x too;
-#  * symmetric results are computed once: the lower-left quarter of the mixed covariance is a
-#    mirror, the Joseph update computes the upper triangle;
-#  * H is a selection (H P is a row pick, S a sub-block), R diagonal is detected once per call;
+#    196), so F P F^T costs 2 nnz(F) 11 multiply-adds instead of 2 x 14^3, and f(x) = Phi x too;
+#  * H is a selection (H P is a row pick, S a sub-block); with R diagonal (the tracker's R always
+#    is) the update splits into a 6-D core update (x, y, z, vx, vy, theta) and three scalar
+#    updates of the shared sizes, computed once per track;
 #  * dead slots (c_bar = 0: the masked models of single-model classes, a quarter of the tracks
-#    with the default config) get their mean only (see predict_step) and no update;
-#  * the size block (w, l, h) is decoupled from the other 11 components and shared by the live
-#    models, exactly: newborn tracks have it, F is the identity on the sizes, Q adds the same
-#    q_size dt to every model, R is diagonal, and the mixture of equal sizes with weights summing
-#    to 1 is that size. The predict kernel checks it per track (_k_size_block_shared), keeps it
-#    exactly (the mixed sizes of live models are copied, not re-summed) and runs the mixing and
-#    F P F^T on the 11 core components (upper triangles only); a track without it (never one of
-#    the tracker's) is computed by the numpy reference. The update kernel keeps it as it is (its
-#    zero blocks stay exactly zero, its size rows are the same in every model).
+#    with the default config) get their mean only (see predict_step) and no update.
 # F and Q come from the same templates as motion.propagate / motion.add_process_noise (passed in
 # as arrays). The numpy functions stay the reference; ``IMMMOT_NUMBA=0`` (or numba missing) makes
-# predict_step / update_step use them. numba is imported and the kernels compiled (or loaded from
-# numba's cache) on first use only.
+# the step functions use them (through the full layout). The full-layout entry points
+# predict_step / update_step pack and unpack around the same kernels (tracks without the shared
+# size structure, never the tracker's, take the reference). numba is imported and the kernels
+# compiled (or loaded from numba's cache) on first use only.
 
 _HAVE_NUMBA = _importlib_util.find_spec("numba") is not None  # numba itself is imported on first use (~0.5 s)
 USE_NUMBA = _HAVE_NUMBA and _os.environ.get("IMMMOT_NUMBA", "1") != "0"
@@ -547,6 +552,102 @@ def _check_size_rows() -> None:
 _check_size_rows()
 
 
+def _compact_tables() -> tuple:
+    """Index tables of the compact layout for the kernels: ``(q_cflat, qw_core, mc, mz)``.
+
+    ``q_cflat[e]``: the flat core index (row * 11 + col) of process-noise template entry e, or
+    ``-1 - s`` for the variance of size s (the template has no size cross terms, and its size
+    entries are the same in every model: checked here); ``qw_core``: core indices of the omega
+    noise block; ``mc``: core indices of the core measurement components (x, y, z, vx, vy,
+    theta), ``mz`` their positions in the measurement vector."""
+    plan = _mo._plan(tuple(range(M_MODELS)))
+    pos = {int(k): i for i, k in enumerate(_CORE)}
+    q_cflat = np.empty(len(plan.q_row), np.int64)
+    size_entries: list[set] = [set() for _ in range(M_MODELS)]
+    for e, (r, c) in enumerate(zip(plan.q_row.tolist(), plan.q_col.tolist())):
+        if r in pos and c in pos:
+            q_cflat[e] = pos[r] * _NCORE + pos[c]
+        else:
+            assert r == c and _SZ0 <= r <= _SZ1, "process noise couples a size with another component"
+            q_cflat[e] = -1 - (r - _SZ0)
+            size_entries[plan.q_slot[e]].add((r, int(plan.q_par[e]), float(plan.q_coeff[e]), int(plan.q_pow[e])))
+    assert all(s == size_entries[0] for s in size_entries), "size noise differs between models"
+    mz = np.array([k for k in range(MEAS_DIM) if not _SZ0 <= MEAS_IDX[k] <= _SZ1], np.int64)
+    mc = np.array([pos[int(MEAS_IDX[k])] for k in mz], np.int64)
+    qw_core = np.array([pos[int(k)] for k in _mo._QOMEGA_IDX], np.int64)
+    return q_cflat, qw_core, mc, mz
+
+
+_CTABLES = _compact_tables()
+_MZ_SIZE = np.array([k for k in range(MEAS_DIM) if _SZ0 <= MEAS_IDX[k] <= _SZ1], np.int64)
+assert np.array_equal(MEAS_IDX[_MZ_SIZE], np.arange(_SZ0, _SZ1 + 1))
+_NMC = len(_CTABLES[2])  # 6 core measurement components
+_MC_THETA = int(np.flatnonzero(MEAS_IDX[_CTABLES[3]] == THETA)[0])
+_NSIZE = _SZ1 - _SZ0 + 1
+
+
+class CompactCov(NamedTuple):
+    """IMM covariances in the compact layout (see "compiled IMM cycle"): ``core (N, M, 11, 11)`` over the
+    components :data:`CORE` (every model), ``size (N, 3)`` the variances of (w, l, h), shared by the models
+    and uncorrelated with everything else."""
+
+    core: np.ndarray
+    size: np.ndarray
+
+    def take(self, rows: np.ndarray) -> "CompactCov":
+        return CompactCov(self.core[rows], self.size[rows])
+
+
+CORE: np.ndarray = _CORE
+"""State components of the core blocks of :class:`CompactCov` (all but the sizes)."""
+
+
+def empty_compact(N: int) -> CompactCov:
+    """An uninitialised buffer of N tracks."""
+    return CompactCov(np.empty((N, M_MODELS, _NCORE, _NCORE)), np.empty((N, _NSIZE)))
+
+
+def pack_cov(P: np.ndarray, mu: np.ndarray | None = None) -> CompactCov:
+    """Full covariances ``(N, M, 14, 14)`` to :class:`CompactCov`: the core blocks of every slot and the
+    size variances of the most probable slot (``mu``; slot 0 without it). Exact for covariances with the
+    shared size structure (:func:`shared_size_structure`); otherwise it drops their size cross terms."""
+    P = np.asarray(P, dtype=np.float64)
+    core = np.ascontiguousarray(P[:, :, _CORE[:, None], _CORE])
+    top = np.zeros(P.shape[0], np.intp) if mu is None else np.argmax(np.asarray(mu), axis=1)
+    size = np.ascontiguousarray(np.diagonal(P[np.arange(P.shape[0]), top][:, _SZ0:_SZ1 + 1, _SZ0:_SZ1 + 1],
+                                            axis1=1, axis2=2))
+    return CompactCov(core, size)
+
+
+def unpack_cov(cov: CompactCov) -> np.ndarray:
+    """:class:`CompactCov` to full covariances ``(N, M, 14, 14)`` (the same size variances in every slot)."""
+    N = cov.core.shape[0]
+    P = np.zeros((N, M_MODELS, STATE_DIM, STATE_DIM))
+    P[:, :, _CORE[:, None], _CORE] = cov.core
+    s = np.arange(_SZ0, _SZ1 + 1)
+    P[:, :, s, s] = cov.size[:, None, :]
+    return P
+
+
+def shared_size_structure(x: np.ndarray, P: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """Per track (T,): its live slots (``mu > 0``) have equal sizes (w, l, h), equal size variances and
+    no covariance between a size and any other component: what :class:`CompactCov` stores exactly."""
+    x, P, mu = np.asarray(x), np.asarray(P), np.asarray(mu)
+    live = mu > 0
+    sz = slice(_SZ0, _SZ1 + 1)
+    top = np.argmax(mu, axis=1)
+    r = np.arange(x.shape[0])
+    same_x = np.all((x[:, :, sz] == x[r, top][:, None, sz]) | ~live[..., None], axis=(1, 2))
+    var = np.diagonal(P[:, :, sz, sz], axis1=2, axis2=3)
+    same_var = np.all((var == var[r, top][:, None]) | ~live[..., None], axis=(1, 2))
+    rows = P[:, :, sz, :].copy()
+    rows[:, :, np.arange(_NSIZE), np.arange(_SZ0, _SZ1 + 1)] = 0.0
+    cols = P[:, :, :, sz].copy()
+    cols[:, :, np.arange(_SZ0, _SZ1 + 1), np.arange(_NSIZE)] = 0.0
+    decoupled = np.all(((rows == 0).all(axis=(2, 3)) & (cols == 0).all(axis=(2, 3))) | ~live, axis=1)
+    return same_x & same_var & decoupled
+
+
 _JIT: dict | None = None
 
 
@@ -556,14 +657,16 @@ def _jit() -> dict:
     ``cache=True``: the first process that needs them compiles both (several seconds, see
     benchmarks/bench_tracker.py), every later one loads them in ~50 ms; an edit of this file
     invalidates the cache."""
-    global _JIT, _k_wrap, _k_size_block_shared
+    global _JIT, _k_wrap
     if _JIT is None:
         import numba
 
         jit = numba.njit(cache=True, nogil=True, error_model="numpy")
-        _k_wrap = jit(_k_wrap)  # the kernels call these through their module globals
-        _k_size_block_shared = jit(_k_size_block_shared)
-        _JIT = {"predict": jit(_k_predict), "update": jit(_k_update)}
+        # reassociation and fused multiply-adds (not the no-NaN/no-inf flags: -inf log-likelihoods are
+        # values here): x1.07 on the predict kernel, results within rounding of the reference
+        fast = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
+        _k_wrap = jit(_k_wrap)  # the kernels call it through the module globals
+        _JIT = {"predict": fast(_k_predict), "update": fast(_k_update)}
     return _JIT
 
 
@@ -579,80 +682,53 @@ def _k_wrap(a):  # pragma: no cover - compiled
 # constants so that LLVM unrolls the small fixed loops (2x faster than run-time trip counts).
 
 
-def _k_size_block_shared(x, P, row, mu, bm):  # pragma: no cover - compiled
-    """The first slot with ``mu > 0`` of the track whose models start at ``bm`` (covariances: row ``row``
-    of P) when its size block is decoupled and shared: every such slot has the same sizes (w, l, h) and
-    size variances, and zero covariance between a size and any other component; -1 otherwise.
+def _k_predict(x, C, S, src, mu, PI, mask, dt, q, ti, tf, series, tc, xp, Co, So, c_bar):  # pragma: no cover
+    """mix + predict of every track, compact layout, all arrays flattened (row-major): ``x, xp (T M n)``,
+    ``mu, mask, c_bar (T M)``, ``PI (T M M)``, ``dt (T)``, ``q (T NQ)``; track t's covariances are rows
+    ``src[t]`` of ``C (N M 11 11)`` and ``S (N 3)``, its predicted ones rows t of ``Co``, ``So``.
 
-    The structure is exact and kept by every step: a newborn track has it, F is the identity on the
-    sizes, Q adds the same q_size dt to each, R is diagonal, so mixing, prediction and update never
-    couple the sizes to the rest or tell the models' sizes apart."""
-    M = M_MODELS
-    n = STATE_DIM
-    nn = STATE_DIM * STATE_DIM
-    first = -1
-    for i in range(M):
-        if not mu[bm + i] > 0:
-            continue
-        bp = (row * M + i) * nn
-        if first < 0:
-            first = i
-        bf = (row * M + first) * nn
-        for k in range(_SZ0, _SZ1 + 1):
-            if x[(bm + i) * n + k] != x[(bm + first) * n + k] or P[bp + k * n + k] != P[bf + k * n + k]:
-                return -1
-            for b in range(n):
-                if b != k and (P[bp + k * n + b] != 0.0 or P[bp + b * n + k] != 0.0):
-                    return -1
-    return first
-
-
-def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar, general):  # pragma: no cover
-    """mix + predict of every track, all arrays flattened (row-major): ``x, xp (T M n)``, ``Pp (T M n n)``,
-    ``mu, mask, c_bar (T M)``, ``PI (T M M)``, ``dt (T)``, ``q (T NQ)``; track t's covariances are
-    rows ``src[t]`` of ``P (N M n n)``.
-
-    Only tracks whose size block is decoupled and shared (:func:`_k_size_block_shared`) are
-    computed; ``general[t]`` is set for the others, which the caller computes with numpy. The
-    covariance work runs on the other 11 components (``_CORE``): ``P0_j[s, s] = P_s`` (the weights
-    sum to 1), the spread has no size part, and F is the identity on the sizes, so
-    ``Pp_j[s, s] = P_s + q_size dt`` and every size cross term stays exactly 0."""
+    The weights of a live model's mixture sum to 1 and its members share the sizes, so the mixed
+    sizes are copied (not re-summed), the mixed size variances are ``S`` and the spread has no size
+    part; F is the identity on the sizes, so ``So = S + q_size dt``."""
     (rp, col, phi_off, phi_pos, phi_pow, turn_pos, om_pos, turn_e, turn_im, turn_dtp,
      q_off, q_flat, q_par, q_pow, qw_idx) = ti
     (phi_coeff, turn_acc, turn_sign, turn_accf, q_coeff, phi_series) = tf
+    (q_cflat, qw_core, mc, mz) = tc
     M = M_MODELS
     n = STATE_DIM
-    nn = STATE_DIM * STATE_DIM
     nc = _NCORE
+    cc = _NCORE * _NCORE
     core = _CORE
     ccol = _CCOL
     nq = _mo.NQ
     nt = _N_TURN
     no = _N_OMEGA_ROWS
+    ns = _NSIZE
     T = dt.shape[0]
     W = np.empty(M * M)
     x0 = np.empty(M * n)
     off = np.empty(M)
     dv = np.empty(nc)
-    P0 = np.empty(nc * nc)
-    FP = np.empty(nc * nc)
-    GT = np.empty(nc * nc)
-    Pc = np.empty(nc * nc)
+    P0 = np.empty(cc)
+    FP = np.empty(cc)
+    GT = np.empty(cc)
+    Pc = np.empty(cc)
     vals = np.empty(col.shape[0])
     dtp = np.empty(8)
     Er = np.empty(4)  # E0, E1, E2, exp(i phi) of motion.turn_integrals: real and imaginary parts
     Ei = np.empty(4)
-    C = np.empty(32)  # (4, 8)
+    Cw = np.empty(32)  # (4, 8)
     HC = np.empty(32)
     hm = np.empty(7)
     for t in range(T):
         bm = t * M
         bx = bm * n
-        first = _k_size_block_shared(x, P, src[t], mu, bm)
-        general[t] = first < 0
-        if first < 0:
-            continue
-        bpf = (src[t] * M + first) * nn  # covariances of the first live slot: the shared size variances
+        bs = src[t] * M * cc  # first core block of the track's covariances
+        first = 0  # the first live slot: the shared sizes
+        for i in range(M):
+            if mu[bm + i] > 0:
+                first = i
+                break
         # ---- mixing weights: c_bar_j = sum_i PI_ij mu_i, W[j, i] = PI_ij mu_i / c_bar_j (mu_i if 0)
         for j in range(M):
             s = 0.0
@@ -683,10 +759,14 @@ def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar, ge
         dtp[0] = 1.0
         for k in range(1, 8):
             dtp[k] = dtp[k - 1] * d
+        top = 0
+        for j in range(1, M):
+            if c_bar[bm + j] > c_bar[bm + top]:
+                top = j
         for j in range(M):
             bj = j * n
             bo = (bm + j) * n
-            bq = (bm + j) * nn
+            bq = (bm + j) * cc
             r0 = j * (n + 1)
             # ---- transition Phi of model j (sparse, CSR): template entries, then the turn blocks
             for e in range(phi_off[j], phi_off[j + 1]):
@@ -748,8 +828,8 @@ def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar, ge
                 vals[om_pos[bo6 + 5]] = rr * ay + ri * ax
             if not c_bar[bm + j] > 0:
                 continue  # a dead slot (masked model): mean only, covariance filled in below
-            # ---- mixed covariance of the core, upper triangle: P0 = sum_i W_ji (P_i + d d^T), d = x_i - x0_j
-            for a in range(nc * nc):
+            # ---- mixed core covariance P0 = sum_i W_ji (P_i + d d^T), d = x_i - x0_j (full squares)
+            for a in range(cc):
                 P0[a] = 0.0
             thj = x[bx + bj + THETA]
             for i in range(M):
@@ -761,147 +841,171 @@ def _k_predict(x, P, src, mu, PI, mask, dt, q, ti, tf, series, xp, Pp, c_bar, ge
                 for k in range(nc):
                     dv[k] = (x[bi + core[k]] - x0[bj + core[k]]) * sw
                 dv[_CTHETA] = _k_wrap(_k_wrap(x[bi + THETA] - thj) - off[j]) * sw
-                bp = (src[t] * M + i) * nn
+                bc = bs + i * cc
+                for a in range(cc):  # one flat run of 121: vectorised (runs of 11 are unrolled to scalar code)
+                    P0[a] += w * C[bc + a]
                 for a in range(nc):
                     da = dv[a]
-                    ra = bp + core[a] * n
-                    for b in range(a, nc):
-                        P0[a * nc + b] += w * P[ra + core[b]] + da * dv[b]
+                    ra = a * nc
+                    for b in range(nc):
+                        P0[ra + b] += da * dv[b]
+            # ---- Pp = F P0 F^T over F's non-zeros (core rows): G = F P0 (row axpys), then F G^T
             for a in range(nc):
-                for b in range(a):
-                    P0[a * nc + b] = P0[b * nc + a]
-            # ---- Pp = F P0 F^T over F's non-zeros (core rows): G = F P0 (row axpys), upper triangle of F G^T
-            for a in range(nc):
+                ra = a * nc
                 for b in range(nc):
-                    FP[a * nc + b] = 0.0
-                ra = r0 + core[a]
-                for e in range(rp[ra], rp[ra + 1]):
+                    FP[ra + b] = 0.0
+                for e in range(rp[r0 + core[a]], rp[r0 + core[a] + 1]):
                     f = vals[e]
                     r = ccol[e] * nc
                     for b in range(nc):
-                        FP[a * nc + b] += f * P0[r + b]
+                        FP[ra + b] += f * P0[r + b]
             for a in range(nc):
                 for b in range(nc):
                     GT[b * nc + a] = FP[a * nc + b]
             for a in range(nc):
-                for b in range(a, nc):
-                    Pc[a * nc + b] = 0.0
-                ra = r0 + core[a]
-                for e in range(rp[ra], rp[ra + 1]):
+                ra = a * nc
+                for b in range(nc):
+                    Pc[ra + b] = 0.0
+                for e in range(rp[r0 + core[a]], rp[r0 + core[a] + 1]):
                     f = vals[e]
                     r = ccol[e] * nc
-                    for b in range(a, nc):
-                        Pc[a * nc + b] += f * GT[r + b]
-            # ---- the full (symmetric) covariance: core from Pc, sizes P_s on the diagonal, 0 across
-            for a in range(nn):
-                Pp[bq + a] = 0.0
-            for a in range(nc):
-                ra = bq + core[a] * n
-                for b in range(a, nc):
-                    v = Pc[a * nc + b]
-                    Pp[ra + core[b]] = v
-                    Pp[bq + core[b] * n + core[a]] = v
-            for k in range(_SZ0, _SZ1 + 1):
-                Pp[bq + k * n + k] = P[bpf + k * n + k]
-            # ---- process noise at the mixed prior: template entries, then q_omega C^T Hm C
+                    for b in range(nc):
+                        Pc[ra + b] += f * GT[r + b]
+            for a in range(nc):  # symmetrised, as predict's _sym
+                for b in range(nc):
+                    Co[bq + a * nc + b] = 0.5 * (Pc[a * nc + b] + Pc[b * nc + a])
+            # ---- process noise at the mixed prior: template entries (core ones here), then q_omega C^T Hm C
             for e in range(q_off[j], q_off[j + 1]):
-                Pp[bq + q_flat[e]] += q[t * nq + q_par[e]] * q_coeff[e] * dtp[q_pow[e]]
+                cf = q_cflat[e]
+                if cf >= 0:
+                    Co[bq + cf] += q[t * nq + q_par[e]] * q_coeff[e] * dtp[q_pow[e]]
             if turning:
-                # impulse response g(u) = sum_k C_k u^k on [p_xy, v_xy, a_xy, theta, omega], C (4, 8)
+                # impulse response g(u) = sum_k C_k u^k on [p_xy, v_xy, a_xy, theta, omega], Cw (4, 8)
                 ax = x0[bj + AX] * acc
                 ay = x0[bj + AY] * acc
                 jvx = -(x0[bj + VY] + ay * d)  # J v1, v1 = v + a dt
                 jvy = x0[bj + VX] + ax * d
                 for k in range(32):
-                    C[k] = 0.0
-                C[7] = 1.0
-                C[14] = 1.0
-                C[10] = jvx
-                C[11] = jvy
-                C[12] = -ay
-                C[13] = ax
-                C[16] = 0.5 * jvx
-                C[17] = 0.5 * jvy
-                C[24] = -ay * (-1.0 / 6.0)
-                C[25] = ax * (-1.0 / 6.0)
+                    Cw[k] = 0.0
+                Cw[7] = 1.0
+                Cw[14] = 1.0
+                Cw[10] = jvx
+                Cw[11] = jvy
+                Cw[12] = -ay
+                Cw[13] = ax
+                Cw[16] = 0.5 * jvx
+                Cw[17] = 0.5 * jvy
+                Cw[24] = -ay * (-1.0 / 6.0)
+                Cw[25] = ax * (-1.0 / 6.0)
                 qo = q[t * nq + _Q_OMEGA]
                 for k in range(7):  # Hm_kl = q_omega dt^(k+l+1) / (k+l+1) depends on k + l only
                     hm[k] = dtp[k + 1] * (qo / (k + 1))
-                for k in range(4):  # HC = Hm C
+                for k in range(4):  # HC = Hm Cw
                     for c in range(8):
                         s = 0.0
                         for l in range(4):
-                            s += hm[k + l] * C[l * 8 + c]
+                            s += hm[k + l] * Cw[l * 8 + c]
                         HC[k * 8 + c] = s
                 for a in range(8):
                     for b in range(a, 8):
                         s = 0.0
                         for k in range(4):
-                            s += C[k * 8 + a] * HC[k * 8 + b]
-                        Pp[bq + qw_idx[a] * n + qw_idx[b]] += s
+                            s += Cw[k * 8 + a] * HC[k * 8 + b]
+                        Co[bq + qw_core[a] * nc + qw_core[b]] += s
                         if a != b:
-                            Pp[bq + qw_idx[b] * n + qw_idx[a]] += s
-        top = 0
-        for j in range(1, M):
-            if c_bar[bm + j] > c_bar[bm + top]:
-                top = j
-        for j in range(M):
+                            Co[bq + qw_core[b] * nc + qw_core[a]] += s
+        # ---- shared size variances: S + the size entries of the noise template (the same in every model)
+        for k in range(ns):
+            So[t * ns + k] = S[src[t] * ns + k]
+        for e in range(q_off[top], q_off[top + 1]):
+            cf = q_cflat[e]
+            if cf < 0:
+                So[t * ns - 1 - cf] += q[t * nq + q_par[e]] * q_coeff[e] * dtp[q_pow[e]]
+        for j in range(M):  # dead slots: a finite copy (nothing reads it: mu = 0, see predict_step)
             if not c_bar[bm + j] > 0:
-                for a in range(nn):
-                    Pp[(bm + j) * nn + a] = Pp[(bm + top) * nn + a]
+                for a in range(cc):
+                    Co[(bm + j) * cc + a] = Co[(bm + top) * cc + a]
 
 
-def _k_update(x, P, rows, wc, z, R, diag_r, meas, ll, w_post):  # pragma: no cover - compiled
-    """Update of rows ``rows`` of ``x (T M n), P (T M n n)`` in place, every model; fills
-    ``ll, w_post (K M)``. All arrays flattened (row-major): ``wc (K M)``, ``z (K m)``, ``R (K m m)``.
+def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - compiled
+    """Update of rows ``rows`` of ``x (T M n)`` and the compact covariances ``C (T M 11 11)``, ``S (T 3)``
+    in place, every live model; fills ``ll, w_post (K M)``. All arrays flattened (row-major):
+    ``wc (K M)``, ``z (K 9)``, ``Rd (K 9)`` the diagonal of R.
 
-    Same steps as :func:`update`, with K kept transposed (``Kt = S^-1 H P``, rows of length n).
+    R diagonal and the sizes decoupled: the update is a 6-D update of the core (x, y, z, vx, vy,
+    theta: ``mc`` in core numbering, ``mz`` in the measurement) per live model and three scalar
+    updates of the shared sizes, once per track; ``log L = log L_core + log L_size``, exactly the
+    9-D likelihood of :func:`update` (S is block diagonal). K is kept transposed (``Kt = S^-1 H P``).
     Returns -1, or the index k of the first row whose S is not positive definite."""
+    (q_cflat, qw_core, mc, mz) = tc
     M = M_MODELS
     n = STATE_DIM
-    nn = STATE_DIM * STATE_DIM
-    nm = MEAS_DIM
-    mt = MEAS_THETA
+    nc = _NCORE
+    cc = _NCORE * _NCORE
+    nm = _NMC
+    mt = _MC_THETA
+    ns = _NSIZE
+    nz = MEAS_DIM
+    core = _CORE
     K = rows.shape[0]
-    zz = np.empty(nm)
+    zz = np.empty(nz)
     y = np.empty(nm)
-    HP = np.empty(nm * n)
-    S = np.empty(nm * nm)
+    HP = np.empty(nm * nc)
+    Sm = np.empty(nm * nm)
     Lo = np.empty(nm * nm)
     Li = np.zeros(nm * nm)
     dinv = np.empty(nm)
-    Kt = np.empty(nm * n)
-    A = np.empty(nn)
-    B = np.empty(n * nm)
+    Kt = np.empty(nm * nc)
+    A = np.empty(cc)
+    B = np.empty(nc * nm)
+    xs = np.empty(ns)
+    log2pi = math.log(2.0 * math.pi)
     for k in range(K):
         r = rows[k]
         bw = k * M
-        bR = k * nm * nm
         best = 0  # heading flip against the predicted heading of the most probable model
-        for m in range(1, M):
+        first = -1
+        for m in range(M):
             if wc[bw + m] > wc[bw + best]:
                 best = m
-        for a in range(nm):
-            zz[a] = z[k * nm + a]
-        if abs(_k_wrap(zz[mt] - x[(r * M + best) * n + THETA])) > 0.5 * math.pi:
-            zz[mt] = _k_wrap(zz[mt] + math.pi)
+            if first < 0 and wc[bw + m] > 0:
+                first = m
+        for a in range(nz):
+            zz[a] = z[k * nz + a]
+        th = zz[mz[mt]]
+        if abs(_k_wrap(th - x[(r * M + best) * n + THETA])) > 0.5 * math.pi:
+            zz[mz[mt]] = _k_wrap(th + math.pi)
+        # ---- the shared sizes: scalar Kalman updates (Joseph form), their share of the log-likelihood
+        lls = 0.0
+        if first >= 0:
+            for s in range(ns):
+                p = S[r * ns + s]
+                rv = Rd[k * nz + _SZ0 + s]
+                sv = p + rv
+                ys = zz[_SZ0 + s] - x[(r * M + first) * n + _SZ0 + s]
+                g = p / sv
+                xs[s] = x[(r * M + first) * n + _SZ0 + s] + g * ys
+                S[r * ns + s] = (1.0 - g) * (1.0 - g) * p + g * g * rv
+                lls -= 0.5 * (ys * ys / sv + math.log(sv) + log2pi)
         for m in range(M):
             if not wc[bw + m] > 0:
                 continue  # a dead slot (masked model) keeps its prediction
             bx = (r * M + m) * n
-            bp = (r * M + m) * nn
+            bc = (r * M + m) * cc
             for a in range(nm):
-                y[a] = zz[a] - x[bx + meas[a]]
-                for b in range(n):
-                    HP[a * n + b] = P[bp + meas[a] * n + b]
+                y[a] = zz[mz[a]] - x[bx + core[mc[a]]]
+                ra = bc + mc[a] * nc
+                for b in range(nc):
+                    HP[a * nc + b] = C[ra + b]
             y[mt] = _k_wrap(y[mt])
             for a in range(nm):
                 for b in range(nm):
-                    S[a * nm + b] = HP[a * n + meas[b]] + R[bR + a * nm + b]
+                    Sm[a * nm + b] = HP[a * nc + mc[b]]
+                Sm[a * nm + a] += Rd[k * nz + mz[a]]
             # Cholesky S = L L^T, L^-1 by forward substitution
             for a in range(nm):
                 for b in range(a + 1):
-                    s = S[a * nm + b]
+                    s = Sm[a * nm + b]
                     for c in range(b):
                         s -= Lo[a * nm + c] * Lo[b * nm + c]
                     if a == b:
@@ -918,21 +1022,21 @@ def _k_update(x, P, rows, wc, z, R, diag_r, meas, ll, w_post):  # pragma: no cov
                     for c in range(b, a):
                         s += Lo[a * nm + c] * Li[c * nm + b]
                     Li[a * nm + b] = -s * dinv[a]
-            # S^-1 = L^-T L^-1 (into S), K^T = S^-1 (H P)
+            # S^-1 = L^-T L^-1 (into Sm), K^T = S^-1 (H P)
             for a in range(nm):
                 for b in range(a, nm):
                     s = 0.0
                     for c in range(b, nm):
                         s += Li[c * nm + a] * Li[c * nm + b]
-                    S[a * nm + b] = s
-                    S[b * nm + a] = s
+                    Sm[a * nm + b] = s
+                    Sm[b * nm + a] = s
             for a in range(nm):
-                for b in range(n):
-                    Kt[a * n + b] = 0.0
+                for b in range(nc):
+                    Kt[a * nc + b] = 0.0
                 for c in range(nm):
-                    f = S[a * nm + c]
-                    for b in range(n):
-                        Kt[a * n + b] += f * HP[c * n + b]
+                    f = Sm[a * nm + c]
+                    for b in range(nc):
+                        Kt[a * nc + b] += f * HP[c * nc + b]
             # log-likelihood from the whitened innovation L^-1 y
             q2 = 0.0
             logdet = 0.0
@@ -942,38 +1046,32 @@ def _k_update(x, P, rows, wc, z, R, diag_r, meas, ll, w_post):  # pragma: no cov
                     s += Li[a * nm + c] * y[c]
                 q2 += s * s
                 logdet -= 2.0 * math.log(dinv[a])
-            ll[bw + m] = -0.5 * (q2 + logdet + nm * math.log(2.0 * math.pi))
+            ll[bw + m] = -0.5 * (q2 + logdet + nm * log2pi) + lls
             for c in range(nm):
                 f = y[c]
-                for b in range(n):
-                    x[bx + b] += f * Kt[c * n + b]
+                for b in range(nc):
+                    x[bx + core[b]] += f * Kt[c * nc + b]
             x[bx + THETA] = _k_wrap(x[bx + THETA])
+            for s in range(ns):
+                x[bx + _SZ0 + s] = xs[s]
             # Joseph form, H a selection: A = P - K (H P), B = A H^T - K R, P = A - B K^T (upper, mirrored)
-            for a in range(n):
-                for b in range(n):
-                    A[a * n + b] = P[bp + a * n + b]
-                for c in range(nm):
-                    f = Kt[c * n + a]
-                    for b in range(n):
-                        A[a * n + b] -= f * HP[c * n + b]
-            for a in range(n):
+            for a in range(cc):
+                A[a] = C[bc + a]
+            for c in range(nm):
+                for a in range(nc):
+                    f = Kt[c * nc + a]
+                    for b in range(nc):
+                        A[a * nc + b] -= f * HP[c * nc + b]
+            for a in range(nc):
                 for b in range(nm):
-                    s = A[a * n + meas[b]]
-                    if diag_r:  # K R scales K's columns
-                        s -= Kt[b * n + a] * R[bR + b * nm + b]
-                    else:
-                        for c in range(nm):
-                            s -= Kt[c * n + a] * R[bR + c * nm + b]
-                    B[a * nm + b] = s
-            for a in range(n):
-                for b in range(a, n):
-                    P[bp + a * n + b] = A[a * n + b]
-                for c in range(nm):
-                    f = B[a * nm + c]
-                    for b in range(a, n):
-                        P[bp + a * n + b] -= f * Kt[c * n + b]
-                for b in range(a + 1, n):
-                    P[bp + b * n + a] = P[bp + a * n + b]
+                    B[a * nm + b] = A[a * nc + mc[b]] - Kt[b * nc + a] * Rd[k * nz + mz[b]]
+            for a in range(nc):
+                for b in range(a, nc):
+                    s = A[a * nc + b]
+                    for c in range(nm):
+                        s -= B[a * nm + c] * Kt[c * nc + b]
+                    C[bc + a * nc + b] = s
+                    C[bc + b * nc + a] = s
         # model probabilities: mu_j ∝ c_bar_j L_j (log-sum-exp), -inf where inactive
         top = -np.inf
         for m in range(M):
@@ -1001,20 +1099,140 @@ def _flat(a: np.ndarray, dtype: type) -> np.ndarray:
     return a.reshape(-1)
 
 
+def _use_numba(use_numba: bool | None) -> bool:
+    return _HAVE_NUMBA and (USE_NUMBA if use_numba is None else use_numba)
+
+
+def _check_cov(cov: CompactCov, name: str) -> None:
+    if not isinstance(cov, CompactCov) or cov.core.ndim != 4 or cov.core.shape[1:] != (M_MODELS, _NCORE, _NCORE) \
+            or cov.size.shape != (cov.core.shape[0], _NSIZE):
+        raise ValueError(f"{name} must be a CompactCov of core (N, {M_MODELS}, {_NCORE}, {_NCORE}) and size (N, {_NSIZE})")
+
+
+def predict_compact(x: np.ndarray, cov: CompactCov, mu: np.ndarray, PI: np.ndarray, mask: np.ndarray | None,
+                    dt: np.ndarray, q: np.ndarray, *, src: np.ndarray | None = None, out: CompactCov | None = None,
+                    use_numba: bool | None = None) -> tuple[np.ndarray, CompactCov, np.ndarray]:
+    """:func:`mix` then :func:`predict` in the compact layout: ``xp (T, M, n)``, the predicted
+    :class:`CompactCov` and ``c_bar (T, M)``.
+
+    The compiled kernel when numba is available (``use_numba`` None: :data:`USE_NUMBA`), the numpy
+    reference otherwise (through the full layout); they agree to rounding. Dead slots (``c_bar = 0``:
+    masked models) get their mean prediction only; their core block is a copy of that of the most
+    probable slot (:func:`predict` would propagate it too, but nothing reads it: such a slot has
+    ``mu = 0``, takes no part in mixing, fusion or the update, and is re-seeded from the live slots by
+    the next mixing). ``src (T,)``: track t's covariances are rows ``src[t]`` of ``cov`` (default: exactly
+    the T rows, in order), so a caller can drop rows without copying. ``out``: C-contiguous float64
+    buffers of at least T rows; the result is then their first T rows (a caller can append rows behind)."""
+    x = np.asarray(x)
+    T, M, n = x.shape
+    _check_cov(cov, "cov")
+    N = cov.core.shape[0]
+    if M != M_MODELS or n != STATE_DIM or np.shape(mu) != (T, M) or np.shape(PI) != (T, M, M) \
+            or (src is None and N != T):
+        raise ValueError(f"expected x (T, {M_MODELS}, {STATE_DIM}), cov of T rows, mu (T, M), PI (T, M, M); got "
+                         f"{x.shape}, {N}, {np.shape(mu)}, {np.shape(PI)}")
+    if src is not None:
+        src = np.asarray(src, dtype=np.int64)
+        if src.shape != (T,) or (T and (src.min() < 0 or src.max() >= N)):
+            raise ValueError(f"src must be ({T},) row indices into cov ({N} rows)")
+    if out is not None:
+        _check_cov(out, "out")
+        if out.core.shape[0] < T or not all(a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable for a in out):
+            raise ValueError(f"out must hold writeable C-contiguous float64 buffers of >= {T} rows")
+    if np.shape(q) != (T, _mo.NQ):
+        raise ValueError(f"expected q ({T}, {_mo.NQ}), got {np.shape(q)}")
+    mask = np.ones((T, M), bool) if mask is None else np.broadcast_to(mask, (T, M))
+    dt = np.broadcast_to(np.asarray(dt, np.float64), (T,))
+    res = empty_compact(T) if out is None else CompactCov(out.core[:T], out.size[:T])
+    if not _use_numba(use_numba):
+        xp, Pp, c_bar = predict_step(x, unpack_cov(cov if src is None else cov.take(src)), mu, PI, mask, dt, q,
+                                     use_numba=False)
+        packed = pack_cov(Pp, c_bar)
+        res.core[...] = packed.core
+        res.size[...] = packed.size
+        return xp, res, c_bar
+    xp = np.empty((T, M, n))
+    c_bar = np.empty((T, M))
+    if T:
+        f8 = np.float64
+        src = np.arange(T, dtype=np.int64) if src is None else src
+        _jit()["predict"](_flat(x, f8), _flat(cov.core, f8), _flat(cov.size, f8), src, _flat(mu, f8), _flat(PI, f8),
+                          _flat(mask, np.bool_), _flat(dt, f8), _flat(q, f8), *_TABLES, _CTABLES,
+                          xp.reshape(-1), res.core.reshape(-1), res.size.reshape(-1), c_bar.reshape(-1))
+    return xp, res, c_bar
+
+
+def update_compact(xp: np.ndarray, cov: CompactCov, c_bar: np.ndarray, z: np.ndarray, R: np.ndarray,
+                   rows: np.ndarray, log_mu_floor: np.ndarray | float, mask: np.ndarray | None = None, *,
+                   inplace: bool = False, use_numba: bool | None = None,
+                   ) -> tuple[np.ndarray, CompactCov, np.ndarray, np.ndarray]:
+    """:func:`update` in the compact layout (R must be diagonal): ``x (T, M, n)``, the updated
+    :class:`CompactCov`, ``mu (T, M)``, ``loglik (K, M)``. Dead slots (``c_bar = 0`` or masked:
+    ``mu = 0``, ``loglik = -inf``) keep their prediction. ``inplace``: the updated rows are written
+    into ``xp`` and ``cov`` (when C-contiguous writeable float64) instead of into copies."""
+    T, M, n = xp.shape
+    _check_cov(cov, "cov")
+    rows = np.asarray(rows, dtype=np.int64)
+    K = rows.shape[0]
+    if np.shape(z) != (K, MEAS_DIM) or np.shape(R) != (K, MEAS_DIM, MEAS_DIM):
+        raise ValueError(f"expected z ({K}, {MEAS_DIM}) and R ({K}, {MEAS_DIM}, {MEAS_DIM}), got "
+                         f"{np.shape(z)}, {np.shape(R)}")
+    if K and (rows.min() < 0 or rows.max() >= T or np.unique(rows).size != K):
+        raise ValueError("update: rows must be distinct track indices")
+    R = np.asarray(R, dtype=np.float64)
+    if np.count_nonzero(R.reshape(K, MEAS_DIM * MEAS_DIM)[:, _OFFDIAG9]):
+        raise ValueError("update_compact: R must be diagonal (a correlated R couples the sizes; use update_step)")
+    own = inplace and all(a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
+                          for a in (xp, cov.core, cov.size))
+    if not _use_numba(use_numba):
+        x, P, mu, ll = update_step(xp, unpack_cov(cov), c_bar, z, R, rows, log_mu_floor, mask, use_numba=False)
+        packed = pack_cov(P, c_bar)
+        if own:
+            xp[...] = x
+            cov.core[...] = packed.core
+            cov.size[...] = packed.size
+            return xp, cov, mu, ll
+        return x, packed, mu, ll
+    active = c_bar > 0 if mask is None else (c_bar > 0) & mask
+    floor = np.exp(np.asarray(log_mu_floor, dtype=float))
+    mu = np.where(active, c_bar, 0.0)
+    x = xp if own else np.array(xp, dtype=np.float64, order="C")
+    res = cov if own else CompactCov(np.array(cov.core, dtype=np.float64, order="C"),
+                                     np.array(cov.size, dtype=np.float64, order="C"))
+    if K == 0:
+        return x, res, floor_probabilities(mu, floor, active), np.zeros((0, M))
+    ll = np.empty((K, M))
+    w = np.empty((K, M))
+    Rd = np.ascontiguousarray(np.diagonal(R, axis1=1, axis2=2))
+    bad_row = _jit()["update"](x.reshape(-1), res.core.reshape(-1), res.size.reshape(-1), rows,
+                               _flat(mu[rows], np.float64), _flat(z, np.float64), Rd.reshape(-1), _CTABLES,
+                               ll.reshape(-1), w.reshape(-1))
+    if bad_row >= 0:
+        raise np.linalg.LinAlgError(f"innovation covariance of track row {rows[bad_row]} is not positive definite")
+    mu[rows] = w
+    return x, res, floor_probabilities(mu, floor, active), ll
+
+
+def init_compact(z: np.ndarray, P0_diag: np.ndarray, mu0: np.ndarray) -> tuple[np.ndarray, CompactCov, np.ndarray]:
+    """:func:`init_state` in the compact layout: ``x (K, M, n)``, :class:`CompactCov`, ``mu (K, M)``."""
+    x, mu = _init_means(z, mu0)
+    P0_diag = np.asarray(P0_diag, dtype=float)
+    K = x.shape[0]
+    core = np.zeros((K, M_MODELS, _NCORE, _NCORE))
+    core.reshape(K, M_MODELS, _NCORE * _NCORE)[:, :, :: _NCORE + 1] = P0_diag[:, None, _CORE]
+    return x, CompactCov(core, np.ascontiguousarray(P0_diag[:, _SZ0:_SZ1 + 1])), mu
+
+
 def predict_step(x: np.ndarray, P: np.ndarray, mu: np.ndarray, PI: np.ndarray, mask: np.ndarray | None,
                  dt: np.ndarray, q: np.ndarray, *, src: np.ndarray | None = None, out: np.ndarray | None = None,
                  use_numba: bool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`mix` then :func:`predict` in one call: ``xp (T, M, n), Pp (T, M, n, n), c_bar (T, M)``.
+    """:func:`mix` then :func:`predict` in one call, full layout: ``xp (T, M, n), Pp (T, M, n, n), c_bar (T, M)``.
 
-    The compiled kernel when numba is available (``use_numba`` None: :data:`USE_NUMBA`), the numpy
-    reference otherwise; the two agree to rounding. Dead slots (``c_bar = 0``: masked models) get
-    their mean prediction only; their covariance is a copy of that of the most probable slot
-    (:func:`predict` would propagate it too, but nothing reads it: such a slot has ``mu = 0``,
-    takes no part in mixing, fusion or the update, and is re-seeded from the live slots by the
-    next mixing). ``src (T,)``: track t's covariances are
-    ``P[src[t]]`` (default: ``P`` has exactly the T rows, in order), so a caller can drop rows
-    without copying P. ``out``: a C-contiguous float64 buffer of at least T rows; ``Pp`` is then
-    its first T rows (a caller can append rows behind them without copying Pp)."""
+    With numba, tracks with the shared size structure (:func:`shared_size_structure`, every track
+    of the tracker) run the compiled kernel of :func:`predict_compact` (packed and unpacked around
+    it), the others the numpy reference; without, all take the reference. Dead slots as in
+    :func:`predict_compact` (their covariance: a copy of the most probable slot's). ``src``,
+    ``out``: as there, for the full layout."""
     x = np.asarray(x)
     T, M, n = x.shape
     Pshape = np.shape(P)
@@ -1029,83 +1247,60 @@ def predict_step(x: np.ndarray, P: np.ndarray, mu: np.ndarray, PI: np.ndarray, m
     if out is not None and (out.shape[0] < T or out.shape[1:] != (M, n, n) or out.dtype != np.float64
                             or not out.flags.c_contiguous or not out.flags.writeable):
         raise ValueError(f"out must be a writeable C-contiguous float64 (>= {T}, {M}, {n}, {n}) array")
-    if not (USE_NUMBA if use_numba is None else use_numba) or not _HAVE_NUMBA:
-        x0, P0, c_bar = mix(x, P if src is None else np.asarray(P)[src], mu, PI, mask)
-        xp, Pp = predict(x0, P0, dt, q)
-        if out is not None:
-            out[:T] = Pp
-            Pp = out[:T]
-        dead_t, dead_j = np.nonzero(~(c_bar > 0))
-        if dead_t.size:  # the convention of the kernel for dead slots
-            Pp[dead_t, dead_j] = Pp[dead_t, np.argmax(c_bar, axis=1)[dead_t]]
-        return xp, Pp, c_bar
-    mask = np.ones((T, M), bool) if mask is None else np.broadcast_to(mask, (T, M))
-    dt = np.broadcast_to(np.asarray(dt, np.float64), (T,))
     if np.shape(q) != (T, _mo.NQ):
         raise ValueError(f"expected q ({T}, {_mo.NQ}), got {np.shape(q)}")
-    xp = np.empty((T, M, n))
+    mask = np.ones((T, M), bool) if mask is None else np.broadcast_to(mask, (T, M))
+    dt = np.broadcast_to(np.asarray(dt, np.float64), (T,))
+    Pt = np.asarray(P) if src is None else np.asarray(P)[src]
     Pp = np.empty((T, M, n, n)) if out is None else out[:T]
+    fast = shared_size_structure(x, Pt, mu) if _use_numba(use_numba) else np.zeros(T, bool)
+    xp = np.empty((T, M, n))
     c_bar = np.empty((T, M))
-    if T:
-        f8 = np.float64
-        src = np.arange(T, dtype=np.int64) if src is None else src
-        general = np.empty(T, np.bool_)
-        _jit()["predict"](_flat(x, f8), _flat(P, f8), src, _flat(mu, f8), _flat(PI, f8), _flat(mask, np.bool_),
-                          _flat(dt, f8), _flat(q, f8), *_TABLES, xp.reshape(-1), Pp.reshape(-1), c_bar.reshape(-1),
-                          general)
-        if general.any():  # tracks without the shared size block (never the tracker's): the numpy reference
-            g = np.flatnonzero(general)
-            xp[g], Pp[g], c_bar[g] = predict_step(x[g], np.asarray(P)[src[g]], np.asarray(mu)[g], np.asarray(PI)[g],
-                                                  mask[g], dt[g], np.asarray(q)[g], use_numba=False)
+    if fast.any():
+        f = np.flatnonzero(fast)
+        xp[f], cp, c_bar[f] = predict_compact(x[f], pack_cov(Pt[f], np.asarray(mu)[f]), np.asarray(mu)[f],
+                                              np.asarray(PI)[f], mask[f], dt[f], np.asarray(q)[f], use_numba=True)
+        Pp[f] = unpack_cov(cp)
+    if not fast.all():
+        g = np.flatnonzero(~fast)
+        x0, P0, cb = mix(x[g], Pt[g], np.asarray(mu)[g], np.asarray(PI)[g], mask[g])
+        xg, Pg = predict(x0, P0, dt[g], np.asarray(q)[g])
+        dead_t, dead_j = np.nonzero(~(cb > 0))
+        if dead_t.size:  # the convention of the kernel for dead slots
+            Pg[dead_t, dead_j] = Pg[dead_t, np.argmax(cb, axis=1)[dead_t]]
+        xp[g], Pp[g], c_bar[g] = xg, Pg, cb
     return xp, Pp, c_bar
 
 
 def update_step(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: np.ndarray, rows: np.ndarray,
                 log_mu_floor: np.ndarray | float, mask: np.ndarray | None = None, *, inplace: bool = False,
                 use_numba: bool | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`update` through the compiled kernel (numpy reference without numba; same results to rounding),
-    except that dead slots (``c_bar = 0`` or masked: ``mu = 0``, ``loglik = -inf`` in both) keep their
-    prediction instead of being updated (see :func:`predict_step`).
+    """:func:`update`, full layout, except that dead slots (``c_bar = 0`` or masked: ``mu = 0``,
+    ``loglik = -inf`` in both) keep their prediction instead of being updated (see :func:`predict_step`).
 
-    ``inplace`` lets the kernel write the updated rows into ``xp`` and ``Pp`` (when they are
-    C-contiguous writeable float64) instead of into copies; the returned ``x, P`` are then those arrays."""
-    if not (USE_NUMBA if use_numba is None else use_numba) or not _HAVE_NUMBA:
-        x, P, mu, ll = update(xp, Pp, c_bar, z, R, rows, log_mu_floor, mask)
-        rows = np.asarray(rows, dtype=np.intp)
+    With numba, when R is diagonal and every track has the shared size structure, the compiled
+    kernel of :func:`update_compact` (packed and unpacked around it); otherwise the numpy reference.
+    ``inplace`` writes the results into ``xp`` and ``Pp`` (when writeable); the returned ``x, P`` are then those arrays."""
+    xp_a, Pp_a = np.asarray(xp), np.asarray(Pp)
+    R_a = np.asarray(R, dtype=float)
+    rows_a = np.asarray(rows, dtype=np.intp)
+    K = rows_a.shape[0]
+    diag = R_a.shape == (K, MEAS_DIM, MEAS_DIM) and not np.count_nonzero(R_a.reshape(K, MEAS_DIM * MEAS_DIM)[:, _OFFDIAG9])
+    if _use_numba(use_numba) and diag and shared_size_structure(xp_a, Pp_a, c_bar).all():
+        x, cov, mu, ll = update_compact(np.array(xp_a, dtype=np.float64, order="C"), pack_cov(Pp_a, c_bar), c_bar, z,
+                                        R_a, rows_a, log_mu_floor, mask, inplace=True, use_numba=True)
+        P = unpack_cov(cov)
+        live = c_bar > 0 if mask is None else (c_bar > 0) & mask
+        P[~live] = Pp_a[~live]  # dead slots keep their covariance (the compact layout shares one per track)
+    else:
+        x, P, mu, ll = update(xp_a, Pp_a, c_bar, z, R_a, rows_a, log_mu_floor, mask)
         live = (c_bar > 0) if mask is None else (c_bar > 0) & mask
-        dead_r, dead_m = np.nonzero(~live[rows])
+        dead_r, dead_m = np.nonzero(~live[rows_a])
         if dead_r.size:  # the convention of the kernel: dead slots keep their prediction
-            x[rows[dead_r], dead_m] = xp[rows[dead_r], dead_m]
-            P[rows[dead_r], dead_m] = Pp[rows[dead_r], dead_m]
-        if inplace and all(a.flags.writeable for a in (xp, Pp)):
-            xp[...] = x
-            Pp[...] = P
-            x, P = xp, Pp
-        return x, P, mu, ll
-    T, M, n = xp.shape
-    rows = np.asarray(rows, dtype=np.int64)
-    K = rows.shape[0]
-    if np.shape(z) != (K, MEAS_DIM) or np.shape(R) != (K, MEAS_DIM, MEAS_DIM):
-        raise ValueError(f"expected z ({K}, {MEAS_DIM}) and R ({K}, {MEAS_DIM}, {MEAS_DIM}), got "
-                         f"{np.shape(z)}, {np.shape(R)}")
-    if K and (rows.min() < 0 or rows.max() >= T or np.unique(rows).size != K):
-        raise ValueError("update_step: rows must be distinct track indices")
-    active = c_bar > 0 if mask is None else (c_bar > 0) & mask
-    floor = np.exp(np.asarray(log_mu_floor, dtype=float))
-    mu = np.where(active, c_bar, 0.0)
-    if K == 0:
-        x, P = (xp, Pp) if inplace else (xp.copy(), Pp.copy())
-        return x, P, floor_probabilities(mu, floor, active), np.zeros((0, M))
-    own = inplace and all(a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable for a in (xp, Pp))
-    x = xp if own else np.array(xp, dtype=np.float64, order="C")
-    P = Pp if own else np.array(Pp, dtype=np.float64, order="C")
-    R = np.asarray(R, dtype=np.float64)
-    ll = np.empty((K, M))
-    w = np.empty((K, M))
-    diag_r = bool(np.count_nonzero(R.reshape(K, -1)[:, _OFFDIAG9]) == 0)
-    bad_row = _jit()["update"](x.reshape(-1), P.reshape(-1), _flat(rows, np.int64), _flat(mu[rows], np.float64),
-                        _flat(z, np.float64), _flat(R, np.float64), diag_r, _MEAS_IDX64, ll.reshape(-1), w.reshape(-1))
-    if bad_row >= 0:
-        raise np.linalg.LinAlgError(f"innovation covariance of track row {rows[bad_row]} is not positive definite")
-    mu[rows] = w
-    return x, P, floor_probabilities(mu, floor, active), ll
+            x[rows_a[dead_r], dead_m] = xp_a[rows_a[dead_r], dead_m]
+            P[rows_a[dead_r], dead_m] = Pp_a[rows_a[dead_r], dead_m]
+    if inplace and xp_a.flags.writeable and Pp_a.flags.writeable:
+        xp_a[...] = x
+        Pp_a[...] = P
+        x, P = xp_a, Pp_a
+    return x, P, mu, ll

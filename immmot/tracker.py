@@ -9,12 +9,13 @@ Data flow of a step (DESIGN.md §1)::
     lifecycle   DW / count / confidence scores and statuses; births; deaths
     report      an immutable FrameReport for the sinks
 
-Track state is struct-of-arrays: ``x (T, M, 14)``, ``P (T, M, 14, 14)``, ``mu (T, M)``,
-``label (T,)``, ``ids (T,)``; per-class parameters are gathered by label, so one call
-handles every class at once. The covariance stack, the one large array, is never copied
-between frames: the prediction writes it into a new buffer with room for the frame's births
-behind it, the update writes the matched rows in place, and dropping dead tracks only
-updates the list of live rows (``P`` gathers them on request). A new scene resets the
+Track state is struct-of-arrays: ``x (T, M, 14)``, covariances in the compact layout of
+:class:`immmot.imm.CompactCov` (``core (T, M, 11, 11)``, ``size (T, 3)``; :attr:`Tracker.P`
+gives the full ``(T, M, 14, 14)``), ``mu (T, M)``, ``label (T,)``, ``ids (T,)``; per-class
+parameters are gathered by label, so one call handles every class at once. The covariance
+stack, the one large array, is never copied between frames: the prediction writes it into a
+new buffer with room for the frame's births behind it, the update writes the matched rows in
+place, and dropping dead tracks only updates the list of live rows. A new scene resets the
 tracker; track ids keep counting across scenes, so an id is unique within a whole run.
 """
 
@@ -30,7 +31,7 @@ from immmot.classes import TRACKING_CLASSES
 from immmot.config import TrackerConfig
 from immmot.errors import InputError
 from immmot.frames import Detections, Frame
-from immmot.imm import init_state, predict_step, stack_arrays, update_step
+from immmot.imm import CompactCov, empty_compact, init_compact, predict_compact, stack_arrays, unpack_cov, update_compact
 from immmot.lifecycle import DEAD, EVENT_NAMES, STATUS_NAMES, LifecycleEvents, LifecycleManager
 from immmot.motion import initial_covariance_diag, noise_table
 from immmot.preprocess import nms_per_class, preprocess
@@ -102,8 +103,10 @@ class Tracker:
         """``imm_backend``: None (the default) runs the vectorised IMM of :mod:`immmot.imm`. Otherwise an
         object that owns the filter state itself (e.g. :class:`immmot.bench.baseline_imm.PerTrackIMM`, one
         filterpy IMM per track, for the speed benchmark) with ``bind(params)``, ``reset()``,
-        ``predict_step`` / ``update_step`` (the signatures and in-place contracts of those of
-        :mod:`immmot.imm`) and ``commit(keep, bx, bP, bmu, label_all)`` (births appended, then rows ``keep``)."""
+        ``predict_step`` / ``update_step`` (the signatures and in-place contracts of
+        :func:`immmot.imm.predict_compact` / :func:`immmot.imm.update_compact`, covariances as
+        :class:`immmot.imm.CompactCov`) and ``commit(keep, bx, bC, bmu, label_all)`` (births appended,
+        then rows ``keep``)."""
         self.cfg = cfg or TrackerConfig()
         self._p = _params(self.cfg)
         self._imm = imm_backend
@@ -122,9 +125,9 @@ class Tracker:
         self.ids = np.zeros(0, np.int64)
         self.label = np.zeros(0, np.int64)
         self.x = np.zeros((0, M, STATE_DIM))
-        # covariances of the live tracks are rows ``_prow`` of the buffer ``_P`` (see the ``P`` property):
-        # dropping dead rows and appending births then costs no copy of the (T, M, 14, 14) stack
-        self._P = np.zeros((0, M, STATE_DIM, STATE_DIM))
+        # covariances of the live tracks are rows ``_prow`` of the buffer ``_C`` (compact layout, see ``P``):
+        # dropping dead rows and appending births then costs no copy of the covariance stack
+        self._C = empty_compact(0)
         self._prow = np.zeros(0, np.int64)
         self.mu = np.zeros((0, M))
         self.lifecycle = LifecycleManager(self._lc_cfg)
@@ -138,8 +141,8 @@ class Tracker:
 
     @property
     def P(self) -> np.ndarray:
-        """Covariances of the live tracks, (T, M, 14, 14) (a copy)."""
-        return self._P[self._prow]
+        """Covariances of the live tracks, (T, M, 14, 14) (a copy, from the compact layout)."""
+        return unpack_cov(self._C.take(self._prow))
 
     # ------------------------------------------------------------------ one frame
 
@@ -177,17 +180,17 @@ class Tracker:
         T = len(self.ids)
         lab = self.label
         # the predicted covariances go into a buffer with room for this frame's births behind them
-        Pbuf = np.empty((T + len(kdet),) + self._P.shape[1:])
+        Cbuf = empty_compact(T + len(kdet))
         if T:
-            predict = predict_step if self._imm is None else self._imm.predict_step
-            xp, Pp, c_bar = predict(self.x, self._P, self.mu, p.PI[lab], p.mask[lab], np.full(T, dt), p.q[lab],
-                                    src=self._prow, out=Pbuf)
+            predict = predict_compact if self._imm is None else self._imm.predict_step
+            xp, Cp, c_bar = predict(self.x, self._C, self.mu, p.PI[lab], p.mask[lab], np.full(T, dt), p.q[lab],
+                                    src=self._prow, out=Cbuf)
             xf = _fused_mean(xp, c_bar / c_bar.sum(axis=1, keepdims=True))  # fused prediction (means)
         else:
-            xp, Pp, c_bar = self.x, Pbuf[:0], self.mu
+            xp, Cp, c_bar = self.x, CompactCov(Cbuf.core[:0], Cbuf.size[:0]), self.mu
             xf = np.zeros((0, STATE_DIM))
         pred_box = xf[:, BOX_IDX]
-        pred_model_box = xp[..., BOX_IDX]  # before the update, which writes into xp and Pp
+        pred_model_box = xp[..., BOX_IDX]  # before the update, which writes into xp and Cp
         t_pred = clock()
 
         # -- associate (fused predictions against kept detections)
@@ -198,8 +201,8 @@ class Tracker:
         # -- update matched rows; unmatched keep the prediction and mu = c_bar
         if T:
             z = measurements(kdet.take(cols))
-            update = update_step if self._imm is None else self._imm.update_step
-            x, _, mu, ll = update(xp, Pp, c_bar, z, p.R[lab[rows]], rows, p.log_floor[lab], p.mask[lab],
+            update = update_compact if self._imm is None else self._imm.update_step
+            x, _, mu, ll = update(xp, Cp, c_bar, z, p.R[lab[rows]], rows, p.log_floor[lab], p.mask[lab],
                                   inplace=True)
         else:
             x, mu, ll = xp, c_bar, np.zeros((0, len(MODEL_NAMES)))
@@ -218,14 +221,15 @@ class Tracker:
         ev_step = self.lifecycle.step(associated, det_score_of_track)
         births = asc.unmatched_dets
         bdet = kdet.take(births)
-        bx, bP, bmu = init_state(measurements(bdet), p.P0[bdet.label], p.mu0[bdet.label])
+        bx, bC, bmu = init_compact(measurements(bdet), p.P0[bdet.label], p.mu0[bdet.label])
         new_ids = np.arange(self._next_id, self._next_id + len(births), dtype=np.int64)
         self._next_id += len(births)
         ev_birth = self.lifecycle.birth(bdet.label, bdet.score)
         ids_all = np.concatenate([self.ids, new_ids])
         label_all = np.concatenate([lab, bdet.label.astype(np.int64)])
         x_all = np.concatenate([x, bx])
-        Pbuf[T:T + len(births)] = bP
+        Cbuf.core[T:T + len(births)] = bC.core
+        Cbuf.size[T:T + len(births)] = bC.size
         mu_all = np.concatenate([mu, bmu])
         det_all = np.concatenate([matched_det, kept[births]])
         lc = self.lifecycle
@@ -236,10 +240,10 @@ class Tracker:
         keep = lc.compress()
         dead = ~keep
         if self._imm is not None:
-            self._imm.commit(keep, bx, bP, bmu, label_all)
+            self._imm.commit(keep, bx, bC, bmu, label_all)
         self.ids, self.label = ids_all[keep], label_all[keep]
         self.x, self.mu = x_all[keep], mu_all[keep]
-        self._P, self._prow = Pbuf, np.flatnonzero(keep)
+        self._C, self._prow = Cbuf, np.flatnonzero(keep)
         t_life = clock()
 
         # -- posterior fused boxes of the live tracks (means only)

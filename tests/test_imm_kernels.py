@@ -74,9 +74,14 @@ def _states(T: int, seed: int, shared_sizes: bool = False) -> dict:
 
 
 @pytest.mark.parametrize("dt", [0.5, 0.05, 1.7])
-def test_predict_step_matches_mix_then_predict(dt: float) -> None:
-    s = _states(90, seed=int(dt * 100))
+@pytest.mark.parametrize("shared", [True, False])
+def test_predict_step_matches_mix_then_predict(dt: float, shared: bool) -> None:
+    """The tracker's kind of state (sizes shared and decoupled) runs the compiled kernel; any other
+    state (random correlations everywhere) the reference. Both equal mix -> predict."""
+    s = _states(90, seed=int(dt * 100), shared_sizes=shared)
     T = len(s["x"])
+    assert imm.shared_size_structure(s["x"], s["P"], s["mu"]).all() == shared
+    assert not imm.shared_size_structure(s["x"], s["P"], s["mu"]).any() or shared
     dts = np.full(T, dt)
     dts[::7] = 0.25  # per-track dt
     ref = imm.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], dts, s["q"], use_numba=False)
@@ -85,10 +90,13 @@ def test_predict_step_matches_mix_then_predict(dt: float) -> None:
         close(g, r)
     np.testing.assert_array_equal(got[1], np.swapaxes(got[1], -1, -2))  # symmetric by construction
     np.testing.assert_array_equal(got[2] == 0, ref[2] == 0)  # masked models: c_bar exactly 0 in both
+    if shared:  # the kernel keeps the structure exactly (the reference only to rounding)
+        assert imm.shared_size_structure(got[0], got[1], got[2]).all()
+        assert not imm.shared_size_structure(ref[0], ref[1], ref[2]).all()
 
 
 def test_predict_step_src_rows_and_out_buffer() -> None:
-    s = _states(40, seed=3)
+    s = _states(40, seed=3, shared_sizes=True)
     T = len(s["x"])
     dt = np.full(T, 0.5)
     src = np.random.default_rng(0).permutation(T + 7)[:T]
@@ -105,64 +113,72 @@ def test_predict_step_src_rows_and_out_buffer() -> None:
             close(g, r)
 
 
-def _shared_size_block(x: np.ndarray, P: np.ndarray, live: np.ndarray) -> bool:
-    """Every live slot has the sizes and size variances of the track's first live slot, and no size covariance."""
-    first = np.argmax(live, axis=1)
-    t = np.arange(len(x))
-    same_x = (x[..., 3:6] == x[t, first][:, None, 3:6]).all(axis=2)
-    diag = P[..., [3, 4, 5], [3, 4, 5]]
-    same_p = (diag == diag[t, first][:, None]).all(axis=2)
-    rows = P[..., 3:6, :].copy()
-    rows[..., [0, 1, 2], [3, 4, 5]] = 0.0
-    return bool(np.all((same_x & same_p & (rows == 0).all(axis=(2, 3)) & (np.swapaxes(rows, -1, -2) == 0).all(
-        axis=(2, 3)))[live]))
+def test_compact_layout_round_trip_and_init() -> None:
+    """pack/unpack are exact on the shared structure; init_compact is init_state packed."""
+    s = _states(30, seed=4, shared_sizes=True)
+    cov = imm.pack_cov(s["P"], s["mu"])
+    assert cov.core.shape == (30, 4, 11, 11) and cov.size.shape == (30, 3)
+    np.testing.assert_array_equal(imm.unpack_cov(cov), s["P"])
+    np.testing.assert_array_equal(imm.CORE, [0, 1, 2, 6, 7, 8, 9, 10, 11, 12, 13])
+    z = s["rng"].normal(0, 3, (5, MEAS_DIM))
+    z[:, 3:6] = np.abs(z[:, 3:6]) + 0.5
+    P0 = s["rng"].uniform(0.1, 3.0, (5, STATE_DIM))
+    mu0 = s["mu"][:5]
+    xf, Pf, muf = imm.init_state(z, P0, mu0)
+    xc, cc, muc = imm.init_compact(z, P0, mu0)
+    np.testing.assert_array_equal(xc, xf)
+    np.testing.assert_array_equal(muc, muf)
+    np.testing.assert_array_equal(imm.unpack_cov(cc), Pf)
+    # correlated sizes are not the structure: packing would drop them, so the full API never packs them
+    g = _states(30, seed=5)
+    assert not imm.shared_size_structure(g["x"], g["P"], g["mu"]).any()
 
 
-@pytest.mark.parametrize("dt", [0.5, 0.05, 1.7])
-def test_predict_step_shared_size_block(dt: float) -> None:
-    """Tracks whose size block is decoupled and shared (all the tracker's) take the kernel's 11-component
-    path: the same results as the reference, with the structure kept exactly (through the update too);
-    the others (the random states above) are computed by the reference."""
-    s = _states(90, seed=int(dt * 100) + 1, shared_sizes=True)
+@pytest.mark.parametrize("use", [True, False])
+def test_predict_and_update_compact_match_the_reference(use: bool) -> None:
+    """The compact entry points the tracker calls, with ``src`` rows and ``out`` buffers, on both paths."""
+    s = _states(70, seed=9, shared_sizes=True)
     T = len(s["x"])
-    dts = np.full(T, dt)
-    dts[::7] = 0.25
-    args = (s["x"], s["P"], s["mu"], s["PI"], s["mask"], dts, s["q"])
-    f8 = np.float64
-    xp, Pp, cb, general = np.empty((T, 4, STATE_DIM)), np.empty((T, 4, STATE_DIM, STATE_DIM)), np.empty((T, 4)), \
-        np.ones(T, bool)
-
-    def kernel_general(st: dict) -> np.ndarray:
-        """The kernel's ``general`` flags: tracks it leaves to the numpy reference."""
-        imm._jit()["predict"](imm._flat(st["x"], f8), imm._flat(st["P"], f8), np.arange(T), imm._flat(st["mu"], f8),
-                              imm._flat(st["PI"], f8), imm._flat(st["mask"], np.bool_), imm._flat(dts, f8),
-                              imm._flat(st["q"], f8), *imm._TABLES, xp.reshape(-1), Pp.reshape(-1), cb.reshape(-1),
-                              general)
-        return general.copy()
-
-    assert not kernel_general(s).any()
-    assert kernel_general(_states(T, seed=2)).all()  # correlated sizes
-    ref = imm.predict_step(*args, use_numba=False)
-    got = imm.predict_step(*args, use_numba=True)
-    for g, r in zip(got, ref):
-        close(g, r)
-    np.testing.assert_array_equal(got[1], np.swapaxes(got[1], -1, -2))
-    live = got[2] > 0
-    assert _shared_size_block(got[0], got[1], live) and not _shared_size_block(ref[0], ref[1], live)
-    rows = np.arange(0, T, 2)
-    z = got[0][rows, 0][:, MEAS_IDX] + s["rng"].normal(0, 0.5, (len(rows), MEAS_DIM))
+    dt = np.full(T, 0.5)
+    dt[::5] = 0.1
+    ref_x, ref_P, ref_c = imm.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], dt, s["q"], use_numba=False)
+    src = np.random.default_rng(1).permutation(T + 4)[:T]
+    big = imm.empty_compact(T + 4)
+    packed = imm.pack_cov(s["P"], s["mu"])
+    big.core[src], big.size[src] = packed.core, packed.size
+    out = imm.empty_compact(T + 3)
+    out.core[T:], out.size[T:] = 5.0, 5.0
+    xp, cp, cb = imm.predict_compact(s["x"], big, s["mu"], s["PI"], s["mask"], dt, s["q"], src=src, out=out,
+                                     use_numba=use)
+    assert np.shares_memory(cp.core, out.core) and np.shares_memory(cp.size, out.size)
+    np.testing.assert_array_equal(out.core[T:], 5.0)
+    np.testing.assert_array_equal(out.size[T:], 5.0)
+    close(xp, ref_x)
+    close(cb, ref_c)
+    close(imm.unpack_cov(cp), ref_P)
+    rows = np.sort(s["rng"].choice(T, 50, replace=False))
+    z = xp[rows, 0][:, MEAS_IDX] + s["rng"].normal(0, 0.5, (len(rows), MEAS_DIM))
+    z[::4, 8] = mo.wrap(z[::4, 8] + np.pi)  # heading flips
     R = s["R_c"][s["lab"][rows]]
-    upd = imm.update_step(*got, z, R, rows, s["floor"], s["mask"], use_numba=True)
-    assert _shared_size_block(upd[0], upd[1], live)
-    for g, r in zip(upd, imm.update_step(*ref, z, R, rows, s["floor"], s["mask"], use_numba=False)):
-        close(g, r)
+    ref = imm.update(ref_x, ref_P, ref_c, z, R, rows, s["floor"], s["mask"])
+    x, cu, mu, ll = imm.update_compact(xp, cp, cb, z, R, rows, s["floor"], s["mask"], inplace=True, use_numba=use)
+    assert x is xp and cu.core is cp.core
+    live = (cb > 0) & s["mask"]
+    close(x[live], ref[0][live])
+    close(imm.unpack_cov(cu)[live], ref[1][live])
+    close(mu, ref[2])
+    close(ll, ref[3])
+    Rc = R.copy()
+    Rc[:, 0, 1] = Rc[:, 1, 0] = 0.01
+    with pytest.raises(ValueError, match="diagonal"):
+        imm.update_compact(xp, cp, cb, z, Rc, rows, s["floor"], s["mask"], use_numba=use)
 
 
-def _update_inputs(seed: int, general_R: bool = False) -> tuple:
-    s = _states(80, seed=seed)
+def _update_inputs(seed: int, general_R: bool = False, shared: bool = True) -> tuple:
+    s = _states(80, seed=seed, shared_sizes=shared)
     rng = s["rng"]
     T = len(s["x"])
-    xp, Pp, cb = imm.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], np.full(T, 0.5), s["q"], use_numba=False)
+    xp, Pp, cb = imm.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], np.full(T, 0.5), s["q"], use_numba=True)
     rows = np.sort(rng.choice(T, 55, replace=False))
     z = xp[rows, 0][:, MEAS_IDX] + rng.normal(0, 0.5, (len(rows), MEAS_DIM))
     z[::3, 8] += np.pi  # heading flips
@@ -184,9 +200,10 @@ def _live_slots_close(got: tuple, ref: tuple, c_bar: np.ndarray, rows: np.ndarra
         close(g, r)
 
 
-def test_predict_step_dead_slots() -> None:
+@pytest.mark.parametrize("shared", [True, False])
+def test_predict_step_dead_slots(shared: bool) -> None:
     """Dead slots (masked models) get the reference mean and a copy of the heaviest live covariance."""
-    s = _states(90, seed=21)
+    s = _states(90, seed=21, shared_sizes=shared)
     T = len(s["x"])
     x0, P0, cb = imm.mix(s["x"], s["P"], s["mu"], s["PI"], s["mask"])
     xr, Pr = imm.predict(x0, P0, np.full(T, 0.5), s["q"])
@@ -202,11 +219,16 @@ def test_predict_step_dead_slots() -> None:
         np.testing.assert_array_equal(Pp[t, j], Pp[t, top[t]])
 
 
-@pytest.mark.parametrize("general_R", [False, True])
-def test_update_step_matches_update(general_R: bool) -> None:
-    xp, Pp, cb, z, R, rows, floor, mask = _update_inputs(5, general_R)
+@pytest.mark.parametrize("general_R,shared", [(False, True), (True, True), (False, False)])
+def test_update_step_matches_update(general_R: bool, shared: bool) -> None:
+    """The kernel (diagonal R, shared sizes: the tracker's case) and the reference fallback (a correlated R,
+    correlated sizes) both equal :func:`imm.update` on the live slots; dead slots keep the prediction."""
+    xp, Pp, cb, z, R, rows, floor, mask = _update_inputs(5, general_R, shared)
     ref = imm.update_step(xp, Pp, cb, z, R, rows, floor, mask, use_numba=False)
+    xp0, Pp0 = xp.copy(), Pp.copy()
     got = imm.update_step(xp, Pp, cb, z, R, rows, floor, mask, use_numba=True)
+    np.testing.assert_array_equal(xp, xp0)  # not in place unless asked
+    np.testing.assert_array_equal(Pp, Pp0)
     for g, r in zip(got, ref):
         close(g, r)
     assert np.isneginf(got[3]).any()  # masked models: loglik -inf, like the reference
@@ -220,6 +242,8 @@ def test_update_step_matches_update(general_R: bool) -> None:
     close(got[3], pure[3])
     np.testing.assert_array_equal(got[0][~live], xp[~live])
     np.testing.assert_array_equal(got[1][~live], Pp[~live])
+    if shared and not general_R:
+        assert imm.shared_size_structure(got[0], got[1], got[2]).all()
 
 
 def test_update_step_inplace_and_edge_cases() -> None:
@@ -255,7 +279,7 @@ def test_update_step_inplace_and_edge_cases() -> None:
 
 def test_repeated_cycles_stay_close() -> None:
     """Ten full cycles fed back into themselves: the two paths do not drift apart."""
-    s = _states(60, seed=11)
+    s = _states(60, seed=11, shared_sizes=True)
     T = len(s["x"])
     rng = np.random.default_rng(2)
     state = {True: (s["x"], s["P"], s["mu"]), False: (s["x"], s["P"], s["mu"])}
@@ -293,23 +317,26 @@ def test_tracker_reports_agree(monkeypatch: pytest.MonkeyPatch) -> None:
         frames.append(Frame("s", k, 0.5 * k, f"s-{k}", np.eye(4), np.eye(4), det))
     import immmot.tracker as tracker_module
 
-    def plain_predict(x, P, mu, PI, mask, dt, q, *, src=None, out=None):
-        x0, P0, c_bar = imm.mix(x, P[src], mu, PI, mask)
+    def plain_predict(x, C, mu, PI, mask, dt, q, *, src=None, out=None):
+        x0, P0, c_bar = imm.mix(x, imm.unpack_cov(C.take(src)), mu, PI, mask)
         xp, Pp = imm.predict(x0, P0, dt, q)
-        out[: len(xp)] = Pp
-        return xp, out[: len(xp)], c_bar
+        packed = imm.pack_cov(Pp, c_bar)
+        T = len(xp)
+        out.core[:T], out.size[:T] = packed.core, packed.size
+        return xp, imm.CompactCov(out.core[:T], out.size[:T]), c_bar
 
-    def plain_update(xp, Pp, c_bar, z, R, rows, floor, mask, *, inplace):
-        x, P, mu, ll = imm.update(xp, Pp, c_bar, z, R, rows, floor, mask)
-        xp[...], Pp[...] = x, P
-        return xp, Pp, mu, ll
+    def plain_update(xp, Cp, c_bar, z, R, rows, floor, mask, *, inplace):
+        x, P, mu, ll = imm.update(xp, imm.unpack_cov(Cp), c_bar, z, R, rows, floor, mask)
+        packed = imm.pack_cov(P, c_bar)
+        xp[...], Cp.core[...], Cp.size[...] = x, packed.core, packed.size
+        return xp, Cp, mu, ll
 
     reports = {}
     for use in (True, False, "plain"):
         monkeypatch.setattr(imm, "USE_NUMBA", use is True)
         if use == "plain":  # mix -> predict -> update as they are, dead slots included
-            monkeypatch.setattr(tracker_module, "predict_step", plain_predict)
-            monkeypatch.setattr(tracker_module, "update_step", plain_update)
+            monkeypatch.setattr(tracker_module, "predict_compact", plain_predict)
+            monkeypatch.setattr(tracker_module, "update_compact", plain_update)
         tr = Tracker()
         reports[use] = [tr.step(f) for f in frames]
     for a, b, c in zip(reports[True], reports[False], reports["plain"]):

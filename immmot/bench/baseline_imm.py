@@ -33,7 +33,7 @@ import importlib.util
 
 import numpy as np
 
-from immmot.imm import M_MODELS, floor_probabilities
+from immmot.imm import M_MODELS, CompactCov, floor_probabilities, pack_cov, unpack_cov
 from immmot.motion import process_noise, propagate, wrap
 from immmot.state import MEAS_DIM, MEAS_IDX, MEAS_THETA, MODEL_INDEX, STATE_DIM, THETA
 
@@ -123,13 +123,14 @@ class PerTrackIMM:
             fq = self._linear[key] = (F, Q)
         return fq
 
-    def predict_step(self, x, P, mu, PI, mask, dt, q, *, src=None, out=None):  # noqa: ARG002
-        """Every track's IMM predicts (mixing, per-model prediction); results copied into the arrays."""
+    def predict_step(self, x, C, mu, PI, mask, dt, q, *, src=None, out=None):  # noqa: ARG002
+        """Every track's IMM predicts (mixing, per-model prediction); results copied into the arrays
+        (covariances packed into the tracker's compact layout, :class:`immmot.imm.CompactCov`)."""
         T = len(self.banks)
         if T != len(x):
             raise RuntimeError(f"PerTrackIMM holds {T} tracks, the tracker {len(x)}")
         xp = np.empty((T, M_MODELS, STATE_DIM))
-        Pp = np.empty((T, M_MODELS, STATE_DIM, STATE_DIM)) if out is None else out[:T]
+        Pp = np.empty((T, M_MODELS, STATE_DIM, STATE_DIM))
         c_bar = np.zeros((T, M_MODELS))
         for t, bank in enumerate(self.banks):
             d = float(dt[t])
@@ -163,12 +164,17 @@ class PerTrackIMM:
             dr, dj = np.nonzero(dead[r])
             xp[r[dr], dj] = xd[dr, dj]
             Pp[r[dr], dj] = Pp[r[dr], top[dr]]
-        return xp, Pp, c_bar
+        packed = pack_cov(Pp, c_bar)
+        if out is None:
+            return xp, packed, c_bar
+        out.core[:T], out.size[:T] = packed.core, packed.size
+        return xp, CompactCov(out.core[:T], out.size[:T]), c_bar
 
-    def update_step(self, xp, Pp, c_bar, z, R, rows, log_mu_floor, mask=None, *, inplace=False):
-        """Matched tracks: ``imm.update(z)``; unmatched: ``mu = c_bar``; the floor; results into ``xp, Pp``."""
+    def update_step(self, xp, Cp, c_bar, z, R, rows, log_mu_floor, mask=None, *, inplace=False):
+        """Matched tracks: ``imm.update(z)``; unmatched: ``mu = c_bar``; the floor; results into ``xp, Cp``."""
         T = len(self.banks)
-        x, P = (xp, Pp) if inplace else (xp.copy(), Pp.copy())
+        x = xp if inplace else xp.copy()
+        P = unpack_cov(Cp)
         active = (c_bar > 0) if mask is None else (c_bar > 0) & mask
         mu = np.where(active, c_bar, 0.0)
         rows = np.asarray(rows, dtype=np.intp)
@@ -197,12 +203,17 @@ class PerTrackIMM:
         for t in np.flatnonzero(np.any(floored != mu, axis=1) | ~np.isin(np.arange(T), rows)):
             bank = self.banks[t]
             bank.set_mu(floored[t, bank.slots])  # unmatched (mu = c_bar) or floored
-        return x, P, floored, ll
+        packed = pack_cov(P, c_bar)
+        if inplace:
+            Cp.core[...], Cp.size[...] = packed.core, packed.size
+            packed = Cp
+        return x, packed, floored, ll
 
-    def commit(self, keep, bx, bP, bmu, label_all) -> None:
+    def commit(self, keep, bx, bC, bmu, label_all) -> None:
         """Births (rows T.. of ``label_all``) become new filter banks, then only rows ``keep`` stay."""
         T = len(self.banks)
         p = self._p
+        bP = unpack_cov(bC)
         for b in range(len(bx)):
             label = int(label_all[T + b])
             slots = [int(j) for j in np.flatnonzero(p.mask[label])]
