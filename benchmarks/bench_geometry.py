@@ -24,10 +24,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import immmot.association as association  # noqa: E402
+import immmot.geometry as geometry  # noqa: E402
 from immmot.association import AssociationConfig, associate  # noqa: E402
 from immmot.classes import CLASS_INDEX  # noqa: E402
 from immmot.frames import Detections  # noqa: E402
-from immmot.geometry import agiou_3d, centre_gate, giou_3d  # noqa: E402
+from immmot.geometry import agiou_3d, centre_gate, giou_3d, metric_reach_pairs, pairs_within  # noqa: E402
 from immmot.preprocess import PreprocessConfig, preprocess  # noqa: E402
 
 # class: (share of objects, w, l, h)
@@ -119,7 +121,18 @@ def main() -> None:
          lambda: associate(tracks, track_labels, det.boxes, det.label, acfg)),
         (f"associate {len(tracks)} tracks x {len(kept)} detections (preprocessed)",
          lambda: associate(tracks, track_labels, kept.boxes, kept.label, acfg)),
+        (f"associate {len(tracks)} tracks x {len(kept)} detections (preprocessed), numpy references",
+         lambda: _numpy_only(lambda: associate(tracks, track_labels, kept.boxes, kept.label, acfg))),
     ]
+    # the association's candidate search and reach bound, compiled and numpy
+    ti, dj = pairs_within(tracks, kept.boxes, 10.0, track_labels, kept.label)
+    ta, da = tracks[ti], kept.boxes[dj]
+    for use in (True, False):
+        kind = "compiled" if use else "numpy"
+        rows.append((f"pairs_within {len(tracks)} x {len(kept)}, 10 m & same class ({len(ti)} pairs), {kind}",
+                     lambda use=use: pairs_within(tracks, kept.boxes, 10.0, track_labels, kept.label, use_numba=use)))
+        rows.append((f"metric_reach_pairs giou_3d ({len(ti)} pairs), {kind}",
+                     lambda use=use: metric_reach_pairs("giou_3d", ta, da, -0.31, use_numba=use)))
 
     def frame() -> None:
         p = preprocess(det, sensor, pcfg)
@@ -136,7 +149,17 @@ def main() -> None:
         print(f"{name:70s} {med:9.0f} {best:9.0f} {cpu:9.0f}")
     res = associate(tracks, track_labels, kept.boxes, kept.label, acfg)
     print(f"matches: {int((res.stage == 1).sum())} stage 1, {int((res.stage == 2).sum())} stage 2; "
-          f"compared pairs {int(np.isfinite(res.cost_stage1).sum())}")
+          f"compared pairs {len(res.pairs_stage1)}")
+
+
+def _numpy_only(fn: Callable[[], object]) -> object:
+    """``fn()`` with every compiled kernel of geometry and association switched off (``IMMMOT_NUMBA=0``'s paths)."""
+    saved = geometry.USE_NUMBA, association.USE_NUMBA
+    geometry.USE_NUMBA = association.USE_NUMBA = False
+    try:
+        return fn()
+    finally:
+        geometry.USE_NUMBA, association.USE_NUMBA = saved
 
 
 if __name__ == "__main__":

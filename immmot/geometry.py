@@ -50,14 +50,20 @@ Points are complex numbers and every kernel array is ``(K, P)`` with the pair ax
 tracking sizes (a few hundred pairs) the cost of this numpy version is the number of numpy
 calls, about 90 for the BEV terms whatever the number of pairs, so :func:`pair_metrics` runs
 the same steps per pair in a compiled numba kernel (:func:`_k_bev_terms`; ``IMMMOT_NUMBA=0``
-selects the numpy reference, which tests/test_geometry.py checks it against).
+selects the numpy reference, which tests/test_geometry.py checks it against). For the exact metrics
+the GIoU / IoU formulas run in the same compiled call (:func:`_k_pair_metrics`), and
+:func:`pairs_within` and :func:`metric_reach_pairs` have compiled versions too (:func:`_k_pairs_within`,
+:func:`_k_reach`). These three do the operations of their numpy counterparts in the same order and
+give the same results bit for bit (the fused formulas: the same values as the BEV kernel followed by
+the numpy formulas; tests/test_geometry_pairs.py, tests/test_geometry_kernels.py).
 
 Candidates and fill value
 -------------------------
 ``candidates`` (optional ``(N, M)`` bool) restricts the work to the pairs that need it
 (e.g. same class and centre distance below a gate, see :func:`centre_gate`); every other
 entry of the result is ``fill`` (default ``-inf``, so ``1 - metric`` is ``+inf``: "never
-compared"). :func:`pairs_within` finds such pairs without ``(N, M)`` arrays and
+compared"). :func:`pairs_within` finds such pairs without ``(N, M)`` arrays (a sort-and-sweep
+on x, compiled like the BEV terms: :func:`_k_pairs_within`, the numpy :func:`_sweep` its reference) and
 :func:`metric_reach_pairs` drops pairs that provably cannot reach a GIoU threshold; the
 aligned-pair function :func:`pair_metrics` is what the tracker calls. Sizes must be positive.
 """
@@ -215,7 +221,7 @@ def _hull_area(ca: np.ndarray, cb: np.ndarray, crot: np.ndarray) -> np.ndarray:
 
 _HAVE_NUMBA = _importlib_util.find_spec("numba") is not None
 USE_NUMBA = _HAVE_NUMBA and _os.environ.get("IMMMOT_NUMBA", "1") != "0"
-"""Whether :func:`pair_metrics` uses the compiled BEV kernel by default."""
+"""Whether :func:`pair_metrics`, :func:`pairs_within` and :func:`metric_reach_pairs` use their kernels by default."""
 _SX8 = np.concatenate([_SX, _SX])  # corner signs of a (0..3) and b (4..7)
 _SY8 = np.concatenate([_SY, _SY])
 _HULL_B_FLAT = _HULL_B.ravel()
@@ -342,6 +348,75 @@ def _bev(a: np.ndarray, b: np.ndarray, hull: bool = True, use_numba: bool | None
     return inter, hull_area if hull else None
 
 
+# ----------------------------------------------------------------------------- compiled formulas, search, bound
+#
+# More kernels in the pattern of the BEV terms (compiled on first use, numpy references kept and
+# ``IMMMOT_NUMBA=0`` selecting them): unlike the BEV terms they repeat their reference's operations
+# in the same order, so they give the same values bit for bit.
+
+_HELPERS_JITTED = False
+_METRICS_KERNEL: Callable | None = None
+_k_bev_dispatch: Callable | None = None  # the compiled _k_bev_terms, for _k_pair_metrics
+
+
+def _jit() -> Callable:
+    """The decorator of every kernel here; the small helpers the kernels call through module globals
+    (``_k_np_max``, ``_k_np_min``, ``_k_giou``, ``_k_cell``) are compiled on the first call."""
+    global _HELPERS_JITTED, _k_np_max, _k_np_min, _k_giou, _k_cell
+    import numba
+
+    jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+    if not _HELPERS_JITTED:
+        _k_np_max, _k_np_min, _k_giou, _k_cell = jit(_k_np_max), jit(_k_np_min), jit(_k_giou), jit(_k_cell)
+        _HELPERS_JITTED = True
+    return jit
+
+
+def _metrics_kernel() -> Callable:
+    """:func:`_k_pair_metrics`, compiled (or loaded from numba's on-disk cache) on first use."""
+    global _METRICS_KERNEL, _k_bev_dispatch
+    if _METRICS_KERNEL is None:
+        jit = _jit()
+        _k_bev_dispatch = _kernel()  # the kernel calls it through this module global
+        _METRICS_KERNEL = jit(_k_pair_metrics)
+    return _METRICS_KERNEL
+
+
+def _k_np_max(x, y):  # pragma: no cover - compiled (inlined into the kernels)
+    """``np.maximum`` of two floats (NaN propagates)."""
+    return x if (x >= y or x != x) else y
+
+
+def _k_np_min(x, y):  # pragma: no cover - compiled (inlined into the kernels)
+    """``np.minimum`` of two floats (NaN propagates)."""
+    return x if (x <= y or x != x) else y
+
+
+def _k_giou(inter, size_a, size_b, enclosing):  # pragma: no cover - compiled (inlined into the kernels)
+    """:func:`_giou` of one pair."""
+    union = size_a + size_b - inter
+    return _k_np_min(_k_np_max(inter / union - (enclosing - union) / enclosing, -1.0), 1.0)
+
+
+def _k_pair_metrics(a, b, want_iou, want_gbev, want_g3d, inter, hull, iou, gbev, g3d):  # pragma: no cover
+    """:func:`_pair_metrics_split` of the exact metrics, compiled: :func:`_k_bev_terms`, then per pair the
+    same operations as :func:`_z_terms`, :func:`_giou` and the IoU formula, in the same order."""
+    _k_bev_dispatch(a, b, want_gbev or want_g3d, inter, hull)
+    for p in range(a.shape[0]):
+        area_a, area_b = a[p, 3] * a[p, 4], b[p, 3] * b[p, 4]
+        i = inter[p]
+        if want_iou:
+            iou[p] = _k_np_min(_k_np_max(i / (area_a + area_b - i), 0.0), 1.0)
+        if want_gbev:
+            gbev[p] = _k_giou(i, area_a, area_b, hull[p])
+        if want_g3d:
+            ha, hb = 0.5 * a[p, 5], 0.5 * b[p, 5]
+            top_a, top_b, bot_a, bot_b = a[p, 2] + ha, b[p, 2] + hb, a[p, 2] - ha, b[p, 2] - hb
+            oz = _k_np_max(_k_np_min(top_a, top_b) - _k_np_max(bot_a, bot_b), 0.0)
+            uz = _k_np_max(top_a, top_b) - _k_np_min(bot_a, bot_b)
+            g3d[p] = _k_giou(i * oz, area_a * a[p, 5], area_b * b[p, 5], hull[p] * uz)
+
+
 def bev_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Exact BEV intersection area of aligned pairs ``a[i], b[i]`` (P,)."""
     return _bev(_as_boxes(a), _as_boxes(b), hull=False)[0]
@@ -369,16 +444,40 @@ def _giou(inter: np.ndarray, size_a: np.ndarray, size_b: np.ndarray, enclosing: 
     return np.minimum(np.maximum(inter / union - (enclosing - union) / enclosing, -1.0), 1.0)
 
 
+_EXACT_METRICS = frozenset({"iou_bev", "giou_bev", "giou_3d"})
+
+
 def pair_metrics(a: np.ndarray, b: np.ndarray, names: tuple[str, ...] | list[str] | set[str], *,
                  use_numba: bool | None = None) -> dict[str, np.ndarray]:
     """The metrics ``names`` (of :data:`METRIC_NAMES`) of aligned pairs ``a[i], b[i]``, sharing work
-    (exact BEV terms by the compiled kernel or, ``use_numba=False``, the numpy reference)."""
+    (exact BEV terms by the compiled kernel or, ``use_numba=False``, the numpy reference). With the
+    kernel and only exact metrics (``iou_bev``, ``giou_bev``, ``giou_3d``) the formulas below run in
+    the same compiled call (:func:`_k_pair_metrics`, the same operations: the same values)."""
     a, b = _as_boxes(a), _as_boxes(b)
     if len(a) != len(b):
         raise ValueError(f"pair_metrics needs aligned pairs, got {len(a)} and {len(b)} boxes")
     unknown = set(names) - set(METRIC_NAMES)
     if unknown:
         raise ValueError(f"unknown metric {sorted(unknown)[0]!r}; expected one of {', '.join(METRIC_NAMES)}")
+    if (USE_NUMBA if use_numba is None else use_numba) and _HAVE_NUMBA and names and _EXACT_METRICS.issuperset(names):
+        return _pair_metrics_fused(a, b, names)
+    return _pair_metrics_split(a, b, names, use_numba)
+
+
+def _pair_metrics_fused(a: np.ndarray, b: np.ndarray, names) -> dict[str, np.ndarray]:
+    """:func:`pair_metrics` of exact metrics in one compiled call (BEV terms and formulas)."""
+    p = len(a)
+    want = ("iou_bev" in names, "giou_bev" in names, "giou_3d" in names)
+    hull = want[1] or want[2]
+    inter, hull_area = np.empty(p), np.empty(p if hull else 0)
+    iou, gbev, g3d = (np.empty(p if w else 0) for w in want)
+    _metrics_kernel()(np.ascontiguousarray(a), np.ascontiguousarray(b), want[0], want[1], want[2], inter, hull_area,
+                      iou, gbev, g3d)
+    return {n: v for n, v, w in zip(("iou_bev", "giou_bev", "giou_3d"), (iou, gbev, g3d), want) if w}
+
+
+def _pair_metrics_split(a: np.ndarray, b: np.ndarray, names, use_numba: bool | None) -> dict[str, np.ndarray]:
+    """:func:`pair_metrics`: BEV terms by :func:`_bev`, the formulas in numpy."""
     out: dict[str, np.ndarray] = {}
     area_a, area_b = a[:, 3] * a[:, 4], b[:, 3] * b[:, 4]  # footprints w l; volumes w l h
     need_z = "giou_3d" in names or "agiou_3d" in names
@@ -537,34 +636,171 @@ def _sweep(xa: np.ndarray, ka: np.ndarray, xb: np.ndarray, kb: np.ndarray, radiu
     return i, order[pos]
 
 
-def pairs_within(a: np.ndarray, b: np.ndarray, radius: np.ndarray | float, labels_a: np.ndarray | None = None,
-                 labels_b: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs ``(i, j)`` with BEV centre distance ``|a_i - b_j| <= radius`` (a scalar or one
-    radius per row of ``a``) and, when labels are given, the same label; ``i`` ascending (``j`` in
-    x order within one ``i``). A sort-and-sweep search on x (per label) then the exact distance
-    test: no ``(N, M)`` arrays."""
+_PAIRS_KERNEL: Callable | None = None
+_NO_LABELS = np.zeros(0, np.int64)  # kernel argument: no labels
+_NO_RADII = np.zeros(0)  # kernel argument: scalar radius
+
+
+def _pairs_kernel() -> Callable:
+    """:func:`_k_pairs_within`, compiled (or loaded from numba's on-disk cache) on first use."""
+    global _PAIRS_KERNEL
+    if _PAIRS_KERNEL is None:
+        _PAIRS_KERNEL = _jit()(_k_pairs_within)
+    return _PAIRS_KERNEL
+
+
+def _k_cell(key, k0, inv, n_cells):  # pragma: no cover - compiled (inlined into the kernels)
+    """Cell ``0 .. n_cells - 1`` of a key: non-decreasing in ``key`` (NaN: 0)."""
+    c = (key - k0) * inv
+    if not c >= 0.0:
+        return 0
+    return n_cells - 1 if c >= n_cells - 1 else int(c)
+
+
+def _k_pairs_within(a, b, ka, kb, r0, rad, upper):  # pragma: no cover - compiled
+    """:func:`_sweep` and the exact distance test of :func:`pairs_within`, compiled, into ``(P, 2)``
+    rows ``(i, j)``: the same keys (same ``stride``), the same stable sort of ``b`` and the same bands
+    ``[searchsorted(key_i - r, left), searchsorted(key_i + r, right))``, so the same pairs in the same
+    order. ``ka, kb`` empty: no labels; ``rad`` empty: the scalar radius ``r0``; ``upper``: only
+    ``i < j`` (:func:`self_pairs_within`). ``a`` and ``b`` must not be empty.
+
+    The searches: the sorted keys are binned into ``2 m + 1`` cells by :func:`_k_cell`, which is
+    monotone, so every key of a lower cell than ``v`` is below ``v``: a search starts at the first key
+    of ``v``'s cell and steps forward (to the exact ``searchsorted`` index), the right end from the left."""
+    n, m = a.shape[0], b.shape[0]
+    labels, per_row = ka.shape[0] > 0, rad.shape[0] > 0
+    lo_x = hi_x = a[0, 0]
+    for i in range(n):
+        lo_x, hi_x = min(lo_x, a[i, 0]), max(hi_x, a[i, 0])
+    for j in range(m):
+        lo_x, hi_x = min(lo_x, b[j, 0]), max(hi_x, b[j, 0])
+    r_max = r0
+    if per_row:
+        r_max = rad[0]
+        for i in range(n):
+            r_max = max(r_max, rad[i])
+    stride = 2.0 * ((hi_x - lo_x) + r_max) + 1.0  # keys further apart than any x band
+    sb = np.empty(m)
+    for j in range(m):
+        sb[j] = (kb[j] if labels else 0.0) * stride + (b[j, 0] - lo_x)
+    order = np.argsort(sb, kind="mergesort")  # stable, as numpy's kind="stable"
+    sorted_b = sb[order]
+    n_cells = 2 * m + 1
+    k0 = sorted_b[0]
+    width = sorted_b[m - 1] - k0
+    inv = n_cells / width if width > 0.0 else 0.0
+    first = np.zeros(n_cells + 1, np.intp)  # first[c]: number of keys in the cells below c
+    for k in range(m):
+        first[_k_cell(sorted_b[k], k0, inv, n_cells) + 1] += 1
+    for c in range(n_cells):
+        first[c + 1] += first[c]
+    band = np.empty((2, n), np.intp)  # candidates of a_i: order[band[0, i]:band[1, i]]
+    total = 0
+    for i in range(n):
+        sa = (ka[i] if labels else 0.0) * stride + (a[i, 0] - lo_x)
+        r = rad[i] if per_row else r0
+        v = sa - r
+        k = first[_k_cell(v, k0, inv, n_cells)]
+        while k < m and sorted_b[k] < v:
+            k += 1
+        band[0, i] = k
+        v = sa + r
+        while k < m and sorted_b[k] <= v:
+            k += 1
+        band[1, i] = k
+        total += k - band[0, i]
+    out = np.empty((total, 2), np.intp)
+    p = 0
+    for i in range(n):
+        r = rad[i] if per_row else r0
+        xi, yi, rr = a[i, 0], a[i, 1], r * r
+        for k in range(band[0, i], band[1, i]):
+            j = order[k]
+            if upper and j <= i:
+                continue
+            gx, gy = xi - b[j, 0], yi - b[j, 1]
+            out[p, 0], out[p, 1] = i, j  # kept when close (p < total: written at most once per candidate)
+            p += gx * gx + gy * gy <= rr
+    return out if p == total else out[:p].copy()
+
+
+def _labels(labels: np.ndarray | None, n: int, side: str) -> np.ndarray:
+    """Labels of one side for the kernel: int64 (integer labels) or float64 (others), zeros when ``None``."""
+    if labels is None:
+        return np.zeros(n, np.int64)
+    k = labels if isinstance(labels, np.ndarray) else np.asarray(labels)
+    if k.dtype != np.int64:
+        exact = k.dtype.kind in "bi" or (k.dtype.kind == "u" and k.dtype.itemsize < 8)
+        k = k.astype(np.int64 if exact else np.float64)
+    if k.shape != (n,):
+        raise ValueError(f"labels_{side} must be ({n},), got shape {k.shape}")
+    return k
+
+
+def pairs_within_array(a: np.ndarray, b: np.ndarray, radius: np.ndarray | float, labels_a: np.ndarray | None = None,
+                       labels_b: np.ndarray | None = None, *, upper: bool = False, use_numba: bool | None = None
+                       ) -> np.ndarray:
+    """:func:`pairs_within` as one ``(P, 2)`` intp array of rows ``(i, j)`` (``upper``: only ``i < j``, for
+    :func:`self_pairs_within`)."""
     a, b = _as_boxes(a), _as_boxes(b)
-    if len(a) == 0 or len(b) == 0:
-        return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    ka = np.zeros(len(a)) if labels_a is None else np.asarray(labels_a, dtype=np.float64)
-    kb = np.zeros(len(b)) if labels_b is None else np.asarray(labels_b, dtype=np.float64)
+    n, m = len(a), len(b)
+    if n == 0 or m == 0:
+        return np.zeros((0, 2), np.intp)
+    per_row = not isinstance(radius, (float, int)) and np.ndim(radius) != 0
+    if per_row:
+        radius = np.asarray(radius, dtype=np.float64)
+        if radius.shape != (n,):
+            raise ValueError(f"radius must be a scalar or ({n},), got shape {radius.shape}")
+    else:
+        radius = float(radius)
+    if (USE_NUMBA if use_numba is None else use_numba) and _HAVE_NUMBA:
+        if labels_a is None and labels_b is None:
+            ka = kb = _NO_LABELS
+        else:  # a missing side has label 0, as in the numpy path
+            ka, kb = _labels(labels_a, n, "a"), _labels(labels_b, m, "b")
+            if ka.dtype != kb.dtype:
+                ka, kb = ka.astype(np.float64), kb.astype(np.float64)
+        return _pairs_kernel()(np.ascontiguousarray(a), np.ascontiguousarray(b), ka, kb, 0.0 if per_row else radius,
+                               np.ascontiguousarray(radius) if per_row else _NO_RADII, upper)
+    # numpy reference
+    ka = np.zeros(n) if labels_a is None else np.asarray(labels_a, dtype=np.float64)
+    kb = np.zeros(m) if labels_b is None else np.asarray(labels_b, dtype=np.float64)
     xa, xb = a[:, 0].copy(), b[:, 0].copy()
     i, j = _sweep(xa, ka, xb, kb, radius)
     gx, gy = xa[i] - xb[j], a[:, 1][i] - b[:, 1][j]
-    r = radius[i] if np.ndim(radius) else radius
+    r = radius[i] if per_row else radius
     close = gx * gx + gy * gy <= r * r
-    return i[close], j[close]
+    if upper:
+        close &= i < j
+    out = np.empty((int(close.sum()), 2), np.intp)
+    out[:, 0], out[:, 1] = i[close], j[close]
+    return out
 
 
-def self_pairs_within(a: np.ndarray, radius: np.ndarray | float, labels: np.ndarray | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Pairs ``i < j`` of boxes of ``a`` within ``radius`` in BEV (and of the same label when given)."""
-    i, j = pairs_within(a, a, radius, labels, labels)
-    upper = i < j
-    return i[upper], j[upper]
+def pairs_within(a: np.ndarray, b: np.ndarray, radius: np.ndarray | float, labels_a: np.ndarray | None = None,
+                 labels_b: np.ndarray | None = None, *, use_numba: bool | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(i, j)`` with BEV centre distance ``|a_i - b_j| <= radius`` (a scalar or one
+    radius per row of ``a``) and, when labels are given, the same label; ``i`` ascending (``j`` in
+    the order of ``b`` sorted stably by (label, x) within one ``i``). A sort-and-sweep search on x
+    (per label) then the exact distance test: no ``(N, M)`` arrays. Compiled (numba) by default
+    (``use_numba`` None: :data:`USE_NUMBA`), the numpy version (``use_numba=False``) is the reference
+    and gives the same pairs in the same order. Coordinates and radii must be finite, radii >= 0.
+    :func:`pairs_within_array` gives them as one ``(P, 2)`` array."""
+    out = pairs_within_array(a, b, radius, labels_a, labels_b, use_numba=use_numba)
+    return out[:, 0], out[:, 1]
 
 
-def metric_reach_pairs(metric: str, a: np.ndarray, b: np.ndarray, g_min: np.ndarray | float) -> np.ndarray:
+def self_pairs_within(a: np.ndarray, radius: np.ndarray | float, labels: np.ndarray | None = None, *,
+                      use_numba: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs ``i < j`` of boxes of ``a`` within ``radius`` in BEV (and of the same label when given),
+    in the order of :func:`pairs_within`."""
+    out = pairs_within_array(a, a, radius, labels, labels, upper=True, use_numba=use_numba)
+    return out[:, 0], out[:, 1]
+
+
+def metric_reach_pairs(metric: str, a: np.ndarray, b: np.ndarray, g_min: np.ndarray | float, *,
+                       use_numba: bool | None = None) -> np.ndarray:
     """Aligned pairs ``a[i], b[i]`` (P,) that *can* have ``metric >= g_min``: a sound prefilter that
     never drops such a pair. ``g_min`` is a scalar or (P,).
 
@@ -576,10 +812,30 @@ def metric_reach_pairs(metric: str, a: np.ndarray, b: np.ndarray, g_min: np.ndar
     the centre line, plus the two outer half discs). So ``GIoU >= g_min`` needs ``D <= R_a + R_b``
     or ``D (r_a + r_b) + pi (r_a^2 + r_b^2) / 2 <= U / (1 + g_min)``. A-GIoU: the same with the
     axis-aligned boxes' sizes. IoU ``>= g_min > 0`` needs ``D <= R_a + R_b``.
+
+    Compiled (numba, the same operations in the same order, so the same result) by default
+    (``use_numba`` None: :data:`USE_NUMBA`); ``use_numba=False`` runs the numpy reference.
     """
     a, b = _as_boxes(a), _as_boxes(b)
     if metric not in METRIC_NAMES:
         raise ValueError(f"unknown metric {metric!r}; expected one of {', '.join(METRIC_NAMES)}")
+    if (USE_NUMBA if use_numba is None else use_numba) and _HAVE_NUMBA and len(a) == len(b):
+        per_pair = not isinstance(g_min, (float, int)) and np.ndim(g_min) != 0
+        g = np.asarray(g_min, dtype=np.float64) if per_pair else None
+        if not per_pair or g.shape == (len(a),):  # other shapes broadcast: the numpy path
+            if metric.startswith("agiou"):  # the axis-aligned boxes' sizes, by numpy's cos and sin
+                sa, sb = 2.0 * _aabb_half_extents(a), 2.0 * _aabb_half_extents(b)
+            else:
+                sa = sb = _NO_SIZES
+            out = np.empty(len(a), dtype=bool)
+            _reach_kernel()(np.ascontiguousarray(a), np.ascontiguousarray(b), sa, sb,
+                            0.0 if per_pair else float(g_min), g if per_pair else _NO_RADII, metric == "iou_bev", out)
+            return out
+    return _reach_numpy(metric, a, b, g_min)
+
+
+def _reach_numpy(metric: str, a: np.ndarray, b: np.ndarray, g_min: np.ndarray | float) -> np.ndarray:
+    """:func:`metric_reach_pairs`, numpy reference."""
     if metric.startswith("agiou"):
         sa, sb = 2.0 * _aabb_half_extents(a), 2.0 * _aabb_half_extents(b)
     else:
@@ -598,6 +854,44 @@ def metric_reach_pairs(metric: str, a: np.ndarray, b: np.ndarray, g_min: np.ndar
     c_max = c_max * (1.0 + 1e-9) - 0.5 * np.pi * (ra * ra + rb * rb)
     far_ok = d2 * (ra + rb) ** 2 <= np.maximum(c_max, 0.0) ** 2
     return overlap_possible | ((c_max >= 0.0) & far_ok)
+
+
+_REACH_KERNEL: Callable | None = None
+_NO_SIZES = np.zeros((0, 2))  # kernel argument: sizes are the boxes' (w, l)
+
+
+def _reach_kernel() -> Callable:
+    """:func:`_k_reach`, compiled (or loaded from numba's on-disk cache) on first use."""
+    global _REACH_KERNEL
+    if _REACH_KERNEL is None:
+        _REACH_KERNEL = _jit()(_k_reach)
+    return _REACH_KERNEL
+
+
+def _k_reach(a, b, sa, sb, g0, g, iou, out):  # pragma: no cover - compiled
+    """:func:`_reach_numpy` per pair into ``out (P,)``, the same operations in the same order. ``sa, sb``
+    empty: the sizes are the boxes' ``(w, l)``; ``g`` empty: the scalar ``g0``; ``iou``: the IoU bound."""
+    own, per_pair = sa.shape[0] == 0, g.shape[0] > 0
+    for p in range(a.shape[0]):
+        if own:
+            wa, la, wb, lb = a[p, 3], a[p, 4], b[p, 3], b[p, 4]
+        else:
+            wa, la, wb, lb = sa[p, 0], sa[p, 1], sb[p, 0], sb[p, 1]
+        gx, gy = a[p, 0] - b[p, 0], a[p, 1] - b[p, 1]
+        d2 = gx * gx + gy * gy
+        big_r = 0.5 * (math.hypot(wa, la) + math.hypot(wb, lb)) * (1.0 + 1e-9)
+        gm = g[p] if per_pair else g0
+        if d2 <= big_r * big_r:
+            out[p] = True
+        elif iou:
+            out[p] = gm <= 0.0
+        else:
+            ra, rb = 0.5 * _k_np_min(wa, la), 0.5 * _k_np_min(wb, lb)
+            c_max = (wa * la + wb * lb) / (1.0 + gm)
+            c_max = c_max * (1.0 + 1e-9) - 0.5 * np.pi * (ra * ra + rb * rb)
+            s = ra + rb
+            m = max(c_max, 0.0)
+            out[p] = c_max >= 0.0 and d2 * (s * s) <= m * m
 
 
 def metric_reach(metric: str, a: np.ndarray, b: np.ndarray, g_min: np.ndarray | float) -> np.ndarray:

@@ -666,7 +666,7 @@ def _jit() -> dict:
         # values here): x1.07 on the predict kernel, results within rounding of the reference
         fast = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
         _k_wrap = jit(_k_wrap)  # the kernels call it through the module globals
-        _JIT = {"predict": fast(_k_predict), "update": fast(_k_update)}
+        _JIT = {"predict": fast(_k_predict), "update": fast(_k_update), "fuse": jit(_k_fused_mean)}
     return _JIT
 
 
@@ -1088,6 +1088,54 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
         for m in range(M):
             w_post[bw + m] /= tot
     return -1
+
+
+def _k_fused_mean(x, w, out):  # pragma: no cover - compiled
+    """:func:`fused_mean` for ``x (T, M, n)``, ``w (T, M)`` into ``out (T, n)``."""
+    T, M, n = x.shape
+    two_pi = 2.0 * math.pi
+    for t in range(T):
+        s = 0.0
+        top = 0
+        for m in range(M):
+            s += w[t, m]
+            if w[t, m] > w[t, top]:
+                top = m
+        inv = 1.0 / max(s, 1e-300)
+        for k in range(n):
+            a = 0.0
+            for m in range(M):
+                a += w[t, m] * x[t, m, k]
+            out[t, k] = a * inv
+        ref = x[t, top, THETA]
+        a = 0.0
+        for m in range(M):
+            a += w[t, m] * ((x[t, m, THETA] - ref + math.pi) % two_pi - math.pi)
+        out[t, THETA] = (ref + a * inv + math.pi) % two_pi - math.pi
+
+
+def fused_mean(x: np.ndarray, w: np.ndarray, *, use_numba: bool | None = None) -> np.ndarray:
+    """Combined mean ``sum_j w_j x_j / sum_j w_j`` of ``x (T, M, n)`` with weights ``w (T, M)`` (not
+    necessarily normalised; all-zero rows give 0), theta averaged by differences wrapped to [-pi, pi)
+    from the heading of the heaviest model, the result wrapped to [-pi, pi): the means of :func:`fuse`."""
+    x = np.asarray(x, dtype=np.float64)
+    w = np.asarray(w, dtype=np.float64)
+    T = x.shape[0]
+    if x.ndim != 3 or w.shape != x.shape[:2]:
+        raise ValueError(f"fused_mean: expected x (T, M, n) and w (T, M), got {x.shape}, {w.shape}")
+    if T == 0:
+        return np.zeros((0, x.shape[2]))
+    if _use_numba(use_numba):
+        out = np.empty((T, x.shape[2]))
+        _jit()["fuse"](np.ascontiguousarray(x), np.ascontiguousarray(w), out)
+        return out
+    wn = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
+    xf = np.einsum("tj,tjn->tn", wn, x)
+    th = x[..., THETA]
+    ref = np.take_along_axis(th, np.argmax(w, axis=1)[:, None], axis=1)  # (T, 1)
+    d = np.mod(th - ref + np.pi, 2.0 * np.pi) - np.pi
+    xf[:, THETA] = np.mod(ref[:, 0] + np.einsum("tj,tj->t", wn, d) + np.pi, 2.0 * np.pi) - np.pi
+    return xf
 
 
 def _flat(a: np.ndarray, dtype: type) -> np.ndarray:

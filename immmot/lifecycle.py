@@ -83,7 +83,9 @@ multiply the reported score by ``count.score_decay ** time_since_update`` (the o
 
 from __future__ import annotations
 
+import importlib.util as _importlib_util
 import math
+import os as _os
 from dataclasses import dataclass, field
 from typing import Callable, Literal, Mapping
 
@@ -112,6 +114,12 @@ _OUT_LAST, _OUT_TRACK, _OUT_TIMES = 0, 1, 2
 _FUSION_CODE = {"multiplication": 0, "parallel_addition": 1, "max": 2, "replace": 3}
 # reasons for DIED
 _D_SCORE, _D_AGE, _D_TENTATIVE = 0, 1, 2
+# event flags of the compiled step, one bit per kind
+_F_CONFIRMED, _F_DEMOTED, _F_PROMOTED, _F_DIED = 1, 2, 4, 8
+
+_HAVE_NUMBA = _importlib_util.find_spec("numba") is not None
+USE_NUMBA = _HAVE_NUMBA and _os.environ.get("IMMMOT_NUMBA", "1") != "0"
+"""Whether :meth:`LifecycleManager.step` uses its compiled kernel by default (``IMMMOT_NUMBA=0``: the numpy code)."""
 
 
 # ----------------------------------------------------------------------------- damping functions
@@ -277,16 +285,32 @@ def lifecycle_config_from_mapping(class_name: str, data: Mapping, path: str = ""
 # ----------------------------------------------------------------------------- events
 
 
-@dataclass(frozen=True)
 class LifecycleEvents:
-    """Lifecycle events of one call: track ``rows`` (before compress), ``kinds`` and human ``reasons``."""
+    """Lifecycle events of one call: track ``rows`` (before compress), ``kinds`` and human ``reasons``.
 
-    rows: np.ndarray  # (E,) intp, sorted
-    kinds: np.ndarray  # (E,) int8, one of BORN, CONFIRMED, DEMOTED, PROMOTED, DIED
-    reasons: tuple[str, ...]
+    The reason texts are formatted on first access (a frame has tens of events and most frames'
+    texts are never read: only the viewer shows them); ``reasons`` may be given as a tuple or as a
+    function that returns it."""
+
+    __slots__ = ("rows", "kinds", "_reasons")
+
+    def __init__(self, rows: np.ndarray, kinds: np.ndarray,
+                 reasons: tuple[str, ...] | Callable[[], tuple[str, ...]]) -> None:
+        self.rows = rows  # (E,) intp, sorted
+        self.kinds = kinds  # (E,) int8, one of BORN, CONFIRMED, DEMOTED, PROMOTED, DIED
+        self._reasons = reasons
+
+    @property
+    def reasons(self) -> tuple[str, ...]:
+        if callable(self._reasons):
+            self._reasons = tuple(self._reasons())
+        return self._reasons
 
     def __len__(self) -> int:
         return len(self.rows)
+
+    def __repr__(self) -> str:
+        return f"LifecycleEvents(rows={self.rows!r}, kinds={self.kinds!r})"
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -353,7 +377,10 @@ class LifecycleState:
 class LifecycleManager:
     """Lifecycle of all tracks of all classes; per-class parameters broadcast by label."""
 
-    def __init__(self, cfg_by_class: Mapping[str, LifecycleConfig] | None = None) -> None:
+    def __init__(self, cfg_by_class: Mapping[str, LifecycleConfig] | None = None, *,
+                 use_numba: bool | None = None) -> None:
+        """``use_numba``: the compiled :meth:`step` (None: :data:`USE_NUMBA`); the numpy step is the reference."""
+        self._use_numba = _HAVE_NUMBA and (USE_NUMBA if use_numba is None else use_numba)
         cfg_by_class = dict(cfg_by_class or {})
         unknown = [k for k in cfg_by_class if k not in CLASS_INDEX]
         if unknown:
@@ -490,9 +517,10 @@ class LifecycleManager:
         new = LifecycleState(labels, status, active.copy(), ones, zeros, zeros, ones, score, det.copy(), hist,
                              np.ones(K), np.ones(K))
         self._s = self._s.append(new)
-        reasons = tuple(
-            f"born {STATUS_NAMES[st]}: det score {d:.3f}" for st, d in zip(status.tolist(), det.tolist())
-        )
+
+        def reasons() -> tuple[str, ...]:
+            return tuple(f"born {STATUS_NAMES[st]}: det score {d:.3f}" for st, d in zip(status.tolist(), det.tolist()))
+
         return LifecycleEvents(np.arange(T, T + K, dtype=np.intp), np.full(K, BORN, np.int8), reasons)
 
     def compress(self) -> np.ndarray:
@@ -519,6 +547,8 @@ class LifecycleManager:
             raise ValueError(f"step: rows {np.flatnonzero(assoc & ~alive).tolist()} are DEAD but associated")
         if not np.all(np.isfinite(det[assoc])):
             raise ValueError("step: det_scores must be finite where associated")
+        if self._use_numba:
+            return self._step_compiled(assoc, det)
         lab = s.label
         kind = self._kind[lab]
 
@@ -590,6 +620,28 @@ class LifecycleManager:
         cause = np.where(low, _D_SCORE, np.where(aged, _D_AGE, _D_TENTATIVE))
         return self._events(ev_rows, cause)
 
+    def _step_compiled(self, assoc: np.ndarray, det: np.ndarray) -> LifecycleEvents:
+        """:meth:`step` (after its checks) in one compiled pass over the tracks (:func:`_k_step`): the same
+        arithmetic per track; results equal the numpy step's (DW sums to rounding)."""
+        s = self._s
+        T = len(s)
+        self._col = (self._col + 1) % self._W
+        out_i = np.empty((5, T), np.int64)  # hits, age, tsu, streak, event flags
+        out_f = np.empty((4, T))  # score, last_det, exp_num, exp_den
+        status = np.empty(T, np.int8)
+        confirmed = np.empty(T, np.bool_)
+        cause = np.empty(T, np.int8)
+        _step_kernel()(s.label, s.status, s.confirmed, s.hits, s.age, s.time_since_update, s.streak, s.score,
+                       s.last_det, s.hist, s.exp_num, s.exp_den, np.ascontiguousarray(assoc, np.bool_), det,
+                       self._col, self._kind, self._hi, self._lo, self._min_hits, self._max_age, self._c_sub,
+                       self._c_decay, self._c_fusion, self._unbounded, self._exp_a, self._rots[self._col], self._cum,
+                       status, confirmed, out_i, out_f, cause)
+        hits, age, tsu, streak, flags = out_i
+        self._s = LifecycleState(s.label, status, confirmed, hits, age, tsu, streak, out_f[0], out_f[1], s.hist,
+                                 out_f[2], out_f[3])
+        ev_rows = [np.flatnonzero(flags & f) for f in (_F_CONFIRMED, _F_DEMOTED, _F_PROMOTED, _F_DIED)]
+        return self._events(ev_rows, cause)
+
     def _events(self, ev_rows: list[np.ndarray], cause: np.ndarray) -> LifecycleEvents:
         """Events with reasons; strings are built for event rows only."""
         kinds_list = [CONFIRMED, DEMOTED, PROMOTED, DIED]
@@ -599,11 +651,13 @@ class LifecycleManager:
         kinds = np.concatenate([np.full(len(r), k, np.int8) for r, k in zip(ev_rows, kinds_list)])
         order = np.lexsort((kinds, rows))
         rows, kinds = rows[order], kinds[order]
-        s = self._s
-        lab = s.label[rows]
-        cols = (rows.tolist(), kinds.tolist(), cause[rows].tolist(), lab.tolist(), s.score[rows].tolist(),
-                s.hits[rows].tolist(), s.time_since_update[rows].tolist())
-        reasons = tuple(self._reason_text(*v) for v in zip(*cols))
+        s = self._s  # its arrays are replaced, never written, by later frames: safe to read later
+
+        def reasons() -> tuple[str, ...]:
+            cols = (rows.tolist(), kinds.tolist(), cause[rows].tolist(), s.label[rows].tolist(), s.score[rows].tolist(),
+                    s.hits[rows].tolist(), s.time_since_update[rows].tolist())
+            return tuple(self._reason_text(*v) for v in zip(*cols))
+
         return LifecycleEvents(rows, kinds, reasons)
 
     def _reason_text(self, r: int, k: int, cause: int, lab: int, sc: float, hits: int, tsu: int) -> str:
@@ -628,3 +682,109 @@ class LifecycleManager:
         s = self._s
         lab = int(s.label[r])
         return self._reason_text(r, k, cause, lab, float(s.score[r]), int(s.hits[r]), int(s.time_since_update[r]))
+
+
+# ----------------------------------------------------------------------------- compiled step
+
+_STEP_KERNEL: Callable | None = None
+
+
+def _step_kernel() -> Callable:
+    """:func:`_k_step`, compiled (or loaded from numba's on-disk cache) on first use."""
+    global _STEP_KERNEL
+    if _STEP_KERNEL is None:
+        import numba
+
+        _STEP_KERNEL = numba.njit(cache=True, nogil=True, error_model="numpy")(_k_step)
+    return _STEP_KERNEL
+
+
+def _k_step(label, status, confirmed, hits, age, tsu, streak, score, last_det, hist, exp_num, exp_den, assoc, det,
+            col, kind_c, hi_c, lo_c, min_hits_c, max_age_c, c_sub, c_decay, c_fusion, unbounded_c, exp_a_c, rot,
+            cum, status_o, confirmed_o, out_i, out_f, cause_o):  # pragma: no cover - compiled
+    """One frame of :meth:`LifecycleManager.step` per track, the numpy step's formulas in the same order:
+    counters, the DW ring column ``col`` (written in place), eq. 4 (windowed: ``sum_c hist rot / cum``;
+    unbounded exp: the recursion), the confidence decay and fusion, the transitions and their events
+    (``out_i[4]``: bits _F_*), the death cause."""
+    T = label.shape[0]
+    W = hist.shape[1]
+    for t in range(T):
+        k = label[t]
+        kind = kind_c[k]
+        alive = status[t] != 2  # DEAD
+        a_t = assoc[t]
+        w = 1.0 if a_t else 0.0
+        h = hits[t] + (1 if a_t else 0)
+        g = age[t] + (1 if alive else 0)
+        u_t = 0 if a_t else tsu[t] + (1 if alive else 0)
+        out_i[0, t] = h
+        out_i[1, t] = g
+        out_i[2, t] = u_t
+        out_i[3, t] = streak[t] + 1 if a_t else (0 if alive else streak[t])
+        out_f[1, t] = det[t] if a_t else last_det[t]
+        hist[t, col] = w
+        a = exp_a_c[k]
+        en = a * exp_num[t] + w
+        ed = a * exp_den[t] + 1.0
+        out_f[2, t] = en
+        out_f[3, t] = ed
+        if not alive:
+            sc = score[t]
+        elif kind == 0:  # DW
+            if unbounded_c[k]:
+                sc = en / ed
+            else:
+                num = 0.0
+                for c in range(W):
+                    num += hist[t, c] * rot[k, c]
+                sc = num / cum[k, min(g, W - 1)]
+        elif kind == 2:  # confidence
+            c0 = score[t]
+            pred = c0 - c_decay[k] if c_sub[k] else c0 * c_decay[k]
+            pred = min(max(pred, 0.0), 1.0)
+            if a_t:
+                d = det[t]
+                u = 1.0 - pred
+                v = 1.0 - d
+                fz = c_fusion[k]
+                if fz == 0:
+                    fused = 1.0 - u * v
+                elif fz == 1:
+                    fused = 1.0 - u * v / (u + v) if u + v > 0 else 1.0
+                elif fz == 2:
+                    fused = max(pred, d)
+                else:
+                    fused = d
+                sc = min(max(fused, 0.0), 1.0)
+            else:
+                sc = pred
+        else:  # count: no score
+            sc = np.nan
+        out_f[0, t] = sc
+        old = status[t]
+        scored = kind != 1
+        low = scored and sc < lo_c[k]
+        aged = u_t >= max_age_c[k]
+        tent_miss = kind == 1 and old == 0 and not a_t
+        die = alive and (low or aged or tent_miss)
+        up = h >= min_hits_c[k] and (sc >= hi_c[k] if scored else True)
+        if die:
+            st = 2
+        elif alive:
+            st = 1 if up else 0
+        else:
+            st = old
+        status_o[t] = st
+        conf_before = confirmed[t]
+        confirmed_o[t] = conf_before or st == 1
+        fl = 0
+        if alive and st == 1 and not conf_before:
+            fl |= 1
+        if alive and old == 1 and st == 0:
+            fl |= 2
+        if alive and old == 0 and st == 1 and conf_before:
+            fl |= 4
+        if die:
+            fl |= 8
+        out_i[4, t] = fl
+        cause_o[t] = 0 if low else (1 if aged else 2)

@@ -15,6 +15,7 @@ Row conventions:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -28,23 +29,67 @@ DET_REASON_NAMES: tuple[str, ...] = ("kept", "score_filter", "nms", "invalid")
 
 @dataclass(frozen=True, slots=True)
 class StageMatches:
-    """Matches of one association stage: ``pairs[:, 0]`` rows of ``pred_*``, ``pairs[:, 1]`` rows of ``det_*``."""
+    """Matches of one association stage: ``pairs[:, 0]`` rows of ``pred_*``, ``pairs[:, 1]`` rows of ``det_*``.
+
+    The costs of every pair the stage compared are kept sparse (``compared``, ``compared_cost``);
+    :attr:`cost_matrix` builds the dense ``(T, N)`` matrix on access."""
 
     pairs: np.ndarray  # (K, 2) int64
     cost: np.ndarray  # (K,)
-    cost_matrix: np.ndarray  # (T, N) float, inf where infeasible (columns = raw detection rows)
+    compared: np.ndarray  # (P, 2) int64: (pred row, raw detection row) of every pair the stage compared
+    compared_cost: np.ndarray  # (P,)
+    shape: tuple[int, int]  # (T, N)
+
+    @property
+    def cost_matrix(self) -> np.ndarray:
+        """(T, N) float: the cost of every compared pair, inf elsewhere (columns = raw detection rows)."""
+        full = np.full(self.shape, np.inf)
+        full[self.compared[:, 0], self.compared[:, 1]] = self.compared_cost
+        return full
 
 
-@dataclass(frozen=True, slots=True)
 class Events:
-    """Lifecycle events of the frame (one row per event)."""
+    """Lifecycle events of the frame (one row per event): ``track_id (E,)``, ``kind`` ("born",
+    "confirmed", "demoted", "promoted", "died") and ``reason`` texts. Kinds and texts may be given
+    as functions, called on first access (most frames' are never read); a pickled or compared
+    Events has them formatted."""
 
-    track_id: np.ndarray  # (E,) int64
-    kind: tuple[str, ...]  # "born", "confirmed", "demoted", "promoted", "died"
-    reason: tuple[str, ...]
+    __slots__ = ("track_id", "_kind", "_reason")
+
+    def __init__(self, track_id: np.ndarray, kind: tuple[str, ...] | Callable[[], tuple[str, ...]],
+                 reason: tuple[str, ...] | Callable[[], tuple[str, ...]]) -> None:
+        self.track_id = track_id
+        self._kind = kind
+        self._reason = reason
+
+    @property
+    def kind(self) -> tuple[str, ...]:
+        if callable(self._kind):
+            self._kind = tuple(self._kind())
+        return self._kind
+
+    @property
+    def reason(self) -> tuple[str, ...]:
+        if callable(self._reason):
+            self._reason = tuple(self._reason())
+        return self._reason
 
     def __len__(self) -> int:
         return len(self.track_id)
+
+    def __reduce__(self):
+        return (Events, (self.track_id, self.kind, self.reason))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Events):
+            return NotImplemented
+        return (np.array_equal(self.track_id, other.track_id) and self.kind == other.kind
+                and self.reason == other.reason)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def __repr__(self) -> str:
+        return f"Events(track_id={self.track_id!r}, kind={self.kind!r})"
 
 
 @dataclass(frozen=True, slots=True)

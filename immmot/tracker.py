@@ -31,7 +31,9 @@ from immmot.classes import TRACKING_CLASSES
 from immmot.config import TrackerConfig
 from immmot.errors import InputError
 from immmot.frames import Detections, Frame
-from immmot.imm import CompactCov, empty_compact, init_compact, predict_compact, stack_arrays, unpack_cov, update_compact
+from immmot.imm import (
+    CompactCov, empty_compact, fused_mean, init_compact, predict_compact, stack_arrays, unpack_cov, update_compact,
+)
 from immmot.lifecycle import DEAD, EVENT_NAMES, STATUS_NAMES, LifecycleEvents, LifecycleManager
 from immmot.motion import initial_covariance_diag, noise_table
 from immmot.preprocess import nms_per_class, preprocess
@@ -185,7 +187,7 @@ class Tracker:
             predict = predict_compact if self._imm is None else self._imm.predict_step
             xp, Cp, c_bar = predict(self.x, self._C, self.mu, p.PI[lab], p.mask[lab], np.full(T, dt), p.q[lab],
                                     src=self._prow, out=Cbuf)
-            xf = _fused_mean(xp, c_bar / c_bar.sum(axis=1, keepdims=True))  # fused prediction (means)
+            xf = fused_mean(xp, c_bar)  # fused prediction (means)
         else:
             xp, Cp, c_bar = self.x, CompactCov(Cbuf.core[:0], Cbuf.size[:0]), self.mu
             xf = np.zeros((0, STATE_DIM))
@@ -247,22 +249,20 @@ class Tracker:
         t_life = clock()
 
         # -- posterior fused boxes of the live tracks (means only)
-        w = self.mu / self.mu.sum(axis=1, keepdims=True) if len(self.ids) else self.mu
-        xpost = _fused_mean(self.x, w)
+        xpost = fused_mean(self.x, self.mu)
         out = out_mask[keep]
         if self.cfg.output.post_nms and out.any():
             r = np.flatnonzero(out)
             ok = nms_per_class(xpost[r][:, BOX_IDX], out_score[keep][r], self.label[r], self.cfg.output.post_nms_iou)
             out = out.copy()
             out[r[~ok]] = False
-        dead_x = _fused_mean(x_all[dead], mu_all[dead] / np.maximum(mu_all[dead].sum(axis=1, keepdims=True), 1e-300))
+        dead_x = fused_mean(x_all[dead], mu_all[dead])
         self.last_time = frame.timestamp
         self.last_index = frame.index
-        # the report's per-stage records (cost matrices over all raw detections) count as "report"
-        stage_costs = (asc.cost_stage1, asc.cost_stage2)
+        # the report's per-stage records (compared pairs over raw detection rows) count as "report"
         s1, s2 = asc.stage == 1, asc.stage == 2
-        st1 = _stage(rows[s1], kept[cols[s1]], asc.cost[s1], stage_costs[0], kept, N)
-        st2 = _stage(rows[s2], kept[cols[s2]], asc.cost[s2], stage_costs[1], kept, N)
+        st1 = _stage(rows[s1], kept[cols[s1]], asc.cost[s1], asc.pairs_stage1, asc.costs_stage1, kept, T, N)
+        st2 = _stage(rows[s2], kept[cols[s2]], asc.cost[s2], asc.pairs_stage2, asc.costs_stage2, kept, T, N)
         t_end = clock()
 
         report = FrameReport(
@@ -293,42 +293,22 @@ class Tracker:
         return report
 
 
-def _fused_mean(x: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``sum_j w_j x_j`` with theta averaged by wrapped differences to the max-weight model."""
-    T = len(x)
-    if T == 0:
-        return np.zeros((0, STATE_DIM))
-    xf = np.einsum("tj,tjn->tn", w, x)
-    th = x[..., THETA]
-    ref = np.take_along_axis(th, np.argmax(w, axis=1)[:, None], axis=1)  # (T, 1)
-    d = th - ref  # wrap_angle(th - ref), in place
-    d += np.pi
-    np.mod(d, 2.0 * np.pi, out=d)
-    d -= np.pi
-    m = np.einsum("tj,tj->t", w, d)
-    m += ref[:, 0]
-    m += np.pi
-    np.mod(m, 2.0 * np.pi, out=m)
-    m -= np.pi
-    xf[:, THETA] = m
-    return xf
-
-
-def _stage(track_rows: np.ndarray, det_rows: np.ndarray, cost: np.ndarray, matrix: np.ndarray,
-           kept: np.ndarray, n_raw: int) -> StageMatches:
-    """Stage matches with the cost matrix re-indexed to raw detection columns (inf elsewhere)."""
-    full = np.full((n_raw, matrix.shape[0]), np.inf)  # filled by rows (columns of the result): 3x faster
-    if matrix.size:
-        full[kept] = matrix.T
-    full = full.T
-    return StageMatches(_ro(np.stack([track_rows, det_rows], axis=1).astype(np.int64)), _ro(cost), _ro(full))
+def _stage(track_rows: np.ndarray, det_rows: np.ndarray, cost: np.ndarray, compared: np.ndarray,
+           compared_cost: np.ndarray, kept: np.ndarray, n_tracks: int, n_raw: int) -> StageMatches:
+    """Stage matches; compared pairs (track row, kept-detection column) re-indexed to raw detection rows."""
+    pairs = np.empty((len(track_rows), 2), np.int64)
+    pairs[:, 0], pairs[:, 1] = track_rows, det_rows
+    comp = np.empty((len(compared), 2), np.int64)
+    comp[:, 0] = compared[:, 0]
+    comp[:, 1] = kept[compared[:, 1]]
+    return StageMatches(_ro(pairs), _ro(cost), _ro(comp), _ro(compared_cost), (n_tracks, n_raw))
 
 
 def _events(ids: np.ndarray, *parts: LifecycleEvents) -> Events:
     rows = np.concatenate([e.rows for e in parts]) if parts else np.zeros(0, np.intp)
-    kinds = tuple(EVENT_NAMES[k] for e in parts for k in e.kinds.tolist())
-    reasons = tuple(r for e in parts for r in e.reasons)
-    return Events(_ro(ids[rows]), kinds, reasons)
+    codes = np.concatenate([e.kinds for e in parts]) if parts else np.zeros(0, np.int8)
+    return Events(_ro(ids[rows]), lambda: tuple(map(EVENT_NAMES.__getitem__, codes.tolist())),
+                  lambda: tuple(r for e in parts for r in e.reasons))
 
 
 __all__ = ["Tracker", "measurements", "valid_detections", "BOX_IDX", "DEAD"]

@@ -352,3 +352,17 @@ def test_tracker_reports_agree(monkeypatch: pytest.MonkeyPatch) -> None:
         close(a.pred_model_box, b.pred_model_box, 1e-9)
         close(a.track_mu, b.track_mu, 1e-9)
         close(a.loglik, b.loglik, 1e-9)
+
+
+def test_fused_mean_matches_fuse() -> None:
+    """The compiled fused mean, its numpy path and the means of :func:`imm.fuse` agree (headings straddling
+    +-pi included); weights need not be normalised; the heading is wrapped to [-pi, pi)."""
+    s = _states(80, seed=13, shared_sizes=True)
+    w = s["mu"] * np.random.default_rng(3).uniform(0.5, 3.0, (80, 1))
+    ref, _ = imm.fuse(s["x"], s["P"], w)
+    for use in (True, False):
+        got = imm.fused_mean(s["x"], w, use_numba=use)
+        close(got[:, :THETA], ref[:, :THETA], 1e-12)
+        np.testing.assert_allclose(mo.wrap(got[:, THETA] - ref[:, THETA]), 0.0, atol=1e-12)
+        assert np.all((got[:, THETA] >= -np.pi) & (got[:, THETA] < np.pi))
+    assert imm.fused_mean(np.zeros((0, 4, STATE_DIM)), np.zeros((0, 4))).shape == (0, STATE_DIM)

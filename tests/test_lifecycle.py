@@ -490,10 +490,12 @@ def mixed_configs() -> dict[str, LifecycleConfig]:
     }
 
 
+@pytest.mark.parametrize("use_numba", [True, False])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_vectorised_step_equals_per_track_reference(seed: int) -> None:
+def test_vectorised_step_equals_per_track_reference(seed: int, use_numba: bool) -> None:
+    """The compiled step and the numpy step each equal a plain per-track implementation of the rules."""
     cfgs = mixed_configs()
-    lm = LifecycleManager(cfgs)
+    lm = LifecycleManager(cfgs, use_numba=use_numba)
     rng = np.random.default_rng(seed)
     ref: list[RefTrack] = []
     p_assoc = rng.uniform(0.3, 0.8, len(TRACKING_CLASSES))  # per-class association rates

@@ -144,18 +144,18 @@ def _proc_mb(*keys: str) -> dict[str, float]:
     return out
 
 
-_NO_COSTS = np.zeros((0, 0))
+_NO_PAIRS, _NO_COSTS = np.zeros((0, 2), np.int64), np.zeros(0)
 
 
 def _for_writer(report, points: bool):
     """The report as sent to a writer: without what the recording never shows.
 
-    The association stages' cost matrices (T x N float64, ~80% of a pickled report) are not
-    recorded (the sink draws the matched pairs), nor the LiDAR points with ``points=False``.
+    The association stages' compared pairs and their costs are not recorded (the sink draws the
+    matched pairs), nor the LiDAR points with ``points=False``.
     """
     s1, s2, frame = report.stage1, report.stage2, report.frame
-    kw = {"stage1": dataclasses.replace(s1, cost_matrix=_NO_COSTS),
-          "stage2": dataclasses.replace(s2, cost_matrix=_NO_COSTS)}
+    kw = {"stage1": dataclasses.replace(s1, compared=_NO_PAIRS, compared_cost=_NO_COSTS),
+          "stage2": dataclasses.replace(s2, compared=_NO_PAIRS, compared_cost=_NO_COSTS)}
     if not points and frame.points is not None:
         kw["frame"] = dataclasses.replace(frame, points=None)
     return dataclasses.replace(report, **kw)

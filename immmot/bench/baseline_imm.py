@@ -33,7 +33,7 @@ import importlib.util
 
 import numpy as np
 
-from immmot.imm import M_MODELS, CompactCov, floor_probabilities, pack_cov, unpack_cov
+from immmot.imm import M_MODELS, CompactCov, floor_probabilities, fused_mean, pack_cov, unpack_cov
 from immmot.motion import process_noise, propagate, wrap
 from immmot.state import MEAS_DIM, MEAS_IDX, MEAS_THETA, MODEL_INDEX, STATE_DIM, THETA
 
@@ -154,11 +154,9 @@ class PerTrackIMM:
                 Pp[t, j] = f.P
         dead = ~(c_bar > 0)
         if dead.any():  # masked slots: the vectorised path's mean prediction, the live slot's covariance
-            from immmot.tracker import _fused_mean
-
             r = np.flatnonzero(dead.any(axis=1))
             w = np.asarray(mu)[r]
-            x0 = _fused_mean(np.asarray(x)[r], w / w.sum(axis=1, keepdims=True))
+            x0 = fused_mean(np.asarray(x)[r], w)
             xd, _ = propagate(np.repeat(x0[:, None], M_MODELS, axis=1), np.asarray(dt)[r])
             top = np.argmax(c_bar[r], axis=1)
             dr, dj = np.nonzero(dead[r])

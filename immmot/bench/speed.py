@@ -112,9 +112,11 @@ _CLASS_MIX = {  # class: (share, (w, l, h), speed mean, speed std, yaw-rate std)
 }
 
 
-def scaling_frames(n: int, n_frames: int, seed: int = 0) -> list:
+def scaling_frames(n: int, n_frames: int, seed: int = 0, *, clutter: int | None = None,
+                   clutter_score: tuple[float, float] = (0.02, 0.45)) -> list:
     """``n_frames`` frames (0.5 s apart) of ``n`` objects moving with a constant turn rate in a square
-    sized for ~200 m^2 per object, seen with noise, 10 % missed, plus ``n / 2`` clutter boxes."""
+    sized for ~200 m^2 per object, seen with noise, 10 % missed, plus ``clutter`` (default ``n / 2``)
+    clutter boxes per frame with scores uniform in ``clutter_score``."""
     from immmot.classes import CLASS_INDEX
     from immmot.frames import Detections, Frame
 
@@ -143,7 +145,7 @@ def scaling_frames(n: int, n_frames: int, seed: int = 0) -> list:
         boxes[:, 6] = yaw[seen] + rng.normal(0, 0.05, m)
         v = vel[seen] + rng.normal(0, 0.3, (m, 2))
         score = rng.uniform(0.3, 0.95, m)
-        nc = n // 2
+        nc = n // 2 if clutter is None else clutter
         cb = np.zeros((nc, 7))
         ci = rng.integers(0, n, nc)  # clutter: sizes of random objects at random places
         cb[:, :2] = rng.uniform(-half, half, (nc, 2))
@@ -151,7 +153,7 @@ def scaling_frames(n: int, n_frames: int, seed: int = 0) -> list:
         cb[:, 3:6] = size[ci]
         cb[:, 6] = rng.uniform(-np.pi, np.pi, nc)
         cv = rng.normal(0, 1.0, (nc, 2))
-        cs = rng.uniform(0.02, 0.45, nc)
+        cs = rng.uniform(*clutter_score, nc)
         b = np.concatenate([boxes, cb])
         b[:, 6] = (b[:, 6] + np.pi) % (2 * np.pi) - np.pi
         det = Detections(b, np.concatenate([v, cv]), np.concatenate([score, cs]),
