@@ -12,6 +12,8 @@ One run measures, on frames preloaded into memory (file reading excluded), only 
   path on a few frames;
 * scaling with objects per frame (hand-built frames, :func:`scaling_frames`) and with scenes tracked
   in parallel processes (1 .. cores workers, one scene each, repeated; throughput over all);
+* issue 3's target density (about 200 raw detections per frame): hand-built frames of 30 objects plus
+  low-score clutter (:func:`target_frames`);
 * real density: the real CenterPoint detections of /work/shared/data/nuscenes-centerpoint (10 nuScenes
   val scenes, ego frame, identity pose, 2 Hz; no velocity is measured, so the configs' velocity
   std is 30 m/s as for KITTI);
@@ -62,10 +64,16 @@ def settings(quick: bool) -> dict:
     if quick:
         return dict(scenes=2, rounds=2, baseline_frames=8, baseline_rounds=1, agreement_frames=4,
                     objects=(10, 30, 100), object_frames=10, object_rounds=1, worker_rounds=2, worker_sweeps=1,
-                    real_scenes=2, memory=True, max_workers=min(cores, 2))
+                    real_scenes=2, memory=True, max_workers=min(cores, 2), **{**_TARGET, "target_frames": 10})
     return dict(scenes=3, rounds=5, baseline_frames=40, baseline_rounds=2, agreement_frames=10,
                 objects=(10, 30, 100, 300, 1000), object_frames=40, object_rounds=3, worker_rounds=10,
-                worker_sweeps=2, real_scenes=10, memory=True, max_workers=cores)
+                worker_sweeps=2, real_scenes=10, memory=True, max_workers=cores, **_TARGET)
+
+
+# Issue 3's target density: "about 200 raw detections per frame": 30 objects (10 % missed) and, to make up
+# the 200, clutter boxes in the low-score tail of a raw detector output (scores 0.02-0.12: under the score
+# filter of car, pedestrian, bicycle, motorcycle; bus, truck and trailer filter at 0 / 0.1, so theirs start tracks)
+_TARGET = dict(target_objects=30, target_raw=200, target_clutter_score=(0.02, 0.12), target_frames=40)
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -497,6 +505,11 @@ def markdown(res: dict) -> str:
         if r:
             L.append(f"| {name} | {r['frames']} | {r['raw_dets']:.1f} | {r['kept_dets']:.1f} | {r['live_tracks']:.1f} "
                      f"| {r['fps']:.1f} | {r['ms_per_frame']:.2f} |")
+    td = res.get("target_density")
+    if td:
+        r = td["run"]
+        L.append(f"| issue 3's target: {td['objects']} objects + low-score clutter | {r['frames']} | {r['raw_dets']:.1f} "
+                 f"| {r['kept_dets']:.1f} | {r['live_tracks']:.1f} | {r['fps']:.1f} | {r['ms_per_frame']:.2f} |")
     rd = res["real_density"]
     if rd.get("available"):
         L += ["", f"Real files: {rd['files']} scenes, {rd['boxes_all_classes'] / rd['frames']:.1f} boxes per frame over "
@@ -601,6 +614,7 @@ def run_speed(out: str | Path, *, quick: bool = False, force: bool = False, echo
             _pipeline(res, frames, cfg, tmp, S, echo)
             _baseline(res, frames, cfg, S, echo)
             _real(res, cfg, S, echo)
+            _target(res, cfg, S, echo)
             del frames
             echo(f"scaling with objects per frame {S['objects']} ...")
             rows = []
@@ -706,6 +720,24 @@ def _real(res: dict, cfg, S: dict, echo: Callable) -> None:
                            "frame": "ego (identity pose), Z-up from the files' camera-style boxes, 2 Hz",
                            "config": "configs/imm_mot_nuscenes.yaml with std_vxy = 30 m/s (no velocity in the files)"}
     echo(f"  {r['fps']:.1f} frames/s, {r['raw_dets']:.1f} dets/frame, {r['live_tracks']:.1f} live tracks")
+
+
+def target_frames(S: dict) -> list:
+    """Hand-built frames at issue 3's target density (:data:`_TARGET`): ``target_raw`` boxes per frame."""
+    n = S["target_objects"]
+    seen = round(0.9 * n)
+    return scaling_frames(n, S["target_frames"], clutter=S["target_raw"] - seen,
+                          clutter_score=tuple(S["target_clutter_score"]))
+
+
+def _target(res: dict, cfg, S: dict, echo: Callable) -> None:
+    frames = target_frames(S)
+    echo(f"target density: {S['target_objects']} objects, ~{S['target_raw']} raw detections per frame ...")
+    r = alternate({"target": lambda: replay(frames, cfg)}, S["rounds"], lambda s: None)["target"]
+    res["target_density"] = {"objects": S["target_objects"], "raw_per_frame": S["target_raw"],
+                             "clutter_score": list(S["target_clutter_score"]), "run": r}
+    echo(f"  {r['fps']:.1f} frames/s, {r['raw_dets']:.1f} dets/frame ({r['kept_dets']:.1f} kept), "
+         f"{r['live_tracks']:.1f} live tracks")
 
 
 def _workers(res: dict, world: Path, scenes: list[str], S: dict, echo: Callable) -> None:
