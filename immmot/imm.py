@@ -666,7 +666,8 @@ def _jit() -> dict:
         # values here): x1.07 on the predict kernel, results within rounding of the reference
         fast = numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract"})
         _k_wrap = jit(_k_wrap)  # the kernels call it through the module globals
-        _JIT = {"predict": fast(_k_predict), "update": fast(_k_update), "fuse": jit(_k_fused_mean)}
+        _JIT = {"predict": fast(_k_predict), "update": fast(_k_update), "fuse": jit(_k_fused_mean),
+                "floor": jit(_k_floor)}
     return _JIT
 
 
@@ -1090,6 +1091,48 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
     return -1
 
 
+def _k_floor(mu, floor, active):  # pragma: no cover - compiled
+    """:func:`floor_probabilities` in place on ``mu (T, M)``, row by row (``floor (T,)``): rows without an
+    active entry below the floor are left as they are (the numpy version rescales them by 1 / sum, a
+    rounding-level difference)."""
+    T, M = mu.shape
+    for t in range(T):
+        f = floor[t]
+        nlow = 0
+        for m in range(M):
+            if not active[t, m]:
+                mu[t, m] = 0.0
+            elif mu[t, m] < f:
+                nlow += 1
+        if nlow == 0:
+            continue
+        low = np.zeros(M, np.bool_)
+        for m in range(M):
+            low[m] = active[t, m] and mu[t, m] < f
+        for _ in range(M - 1):
+            budget = 1.0
+            s = 0.0
+            for m in range(M):
+                if low[m]:
+                    budget -= f
+                elif active[t, m]:
+                    s += mu[t, m]
+            scale = budget / s if s > 0 else 1.0
+            more = False
+            for m in range(M):
+                if low[m]:
+                    mu[t, m] = f
+                elif active[t, m]:
+                    mu[t, m] *= scale
+                    if mu[t, m] < f:
+                        more = True
+            if not more:
+                break
+            for m in range(M):
+                if active[t, m] and not low[m] and mu[t, m] < f:
+                    low[m] = True
+
+
 def _k_fused_mean(x, w, out):  # pragma: no cover - compiled
     """:func:`fused_mean` for ``x (T, M, n)``, ``w (T, M)`` into ``out (T, n)``."""
     T, M, n = x.shape
@@ -1215,24 +1258,31 @@ def update_compact(xp: np.ndarray, cov: CompactCov, c_bar: np.ndarray, z: np.nda
                    inplace: bool = False, use_numba: bool | None = None,
                    ) -> tuple[np.ndarray, CompactCov, np.ndarray, np.ndarray]:
     """:func:`update` in the compact layout (R must be diagonal): ``x (T, M, n)``, the updated
-    :class:`CompactCov`, ``mu (T, M)``, ``loglik (K, M)``. Dead slots (``c_bar = 0`` or masked:
-    ``mu = 0``, ``loglik = -inf``) keep their prediction. ``inplace``: the updated rows are written
-    into ``xp`` and ``cov`` (when C-contiguous writeable float64) instead of into copies."""
+    :class:`CompactCov`, ``mu (T, M)``, ``loglik (K, M)``. ``R``: ``(K, 9, 9)`` diagonal matrices or
+    ``(K, 9)`` their diagonals. Dead slots (``c_bar = 0`` or masked: ``mu = 0``, ``loglik = -inf``)
+    keep their prediction. ``inplace``: the updated rows are written into ``xp`` and ``cov`` (when
+    C-contiguous writeable float64) instead of into copies."""
     T, M, n = xp.shape
     _check_cov(cov, "cov")
     rows = np.asarray(rows, dtype=np.int64)
     K = rows.shape[0]
-    if np.shape(z) != (K, MEAS_DIM) or np.shape(R) != (K, MEAS_DIM, MEAS_DIM):
-        raise ValueError(f"expected z ({K}, {MEAS_DIM}) and R ({K}, {MEAS_DIM}, {MEAS_DIM}), got "
-                         f"{np.shape(z)}, {np.shape(R)}")
-    if K and (rows.min() < 0 or rows.max() >= T or np.unique(rows).size != K):
-        raise ValueError("update: rows must be distinct track indices")
     R = np.asarray(R, dtype=np.float64)
-    if np.count_nonzero(R.reshape(K, MEAS_DIM * MEAS_DIM)[:, _OFFDIAG9]):
+    if np.shape(z) != (K, MEAS_DIM) or R.shape not in ((K, MEAS_DIM, MEAS_DIM), (K, MEAS_DIM)):
+        raise ValueError(f"expected z ({K}, {MEAS_DIM}) and R ({K}, {MEAS_DIM}, {MEAS_DIM}) or ({K}, {MEAS_DIM}), got "
+                         f"{np.shape(z)}, {np.shape(R)}")
+    if K and (rows.min() < 0 or rows.max() >= T or np.bincount(rows).max() > 1):
+        raise ValueError("update: rows must be distinct track indices")
+    if R.ndim == 2:
+        Rd = np.ascontiguousarray(R)
+    elif np.count_nonzero(R.reshape(K, MEAS_DIM * MEAS_DIM)[:, _OFFDIAG9]):
         raise ValueError("update_compact: R must be diagonal (a correlated R couples the sizes; use update_step)")
+    else:
+        Rd = np.ascontiguousarray(np.diagonal(R, axis1=1, axis2=2))
     own = inplace and all(a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
                           for a in (xp, cov.core, cov.size))
     if not _use_numba(use_numba):
+        if R.ndim == 2:
+            R = Rd[:, :, None] * np.eye(MEAS_DIM)
         x, P, mu, ll = update_step(xp, unpack_cov(cov), c_bar, z, R, rows, log_mu_floor, mask, use_numba=False)
         packed = pack_cov(P, c_bar)
         if own:
@@ -1242,23 +1292,22 @@ def update_compact(xp: np.ndarray, cov: CompactCov, c_bar: np.ndarray, z: np.nda
             return xp, cov, mu, ll
         return x, packed, mu, ll
     active = c_bar > 0 if mask is None else (c_bar > 0) & mask
-    floor = np.exp(np.asarray(log_mu_floor, dtype=float))
+    floor = np.broadcast_to(np.exp(np.asarray(log_mu_floor, dtype=float)), (T,))
     mu = np.where(active, c_bar, 0.0)
     x = xp if own else np.array(xp, dtype=np.float64, order="C")
     res = cov if own else CompactCov(np.array(cov.core, dtype=np.float64, order="C"),
                                      np.array(cov.size, dtype=np.float64, order="C"))
-    if K == 0:
-        return x, res, floor_probabilities(mu, floor, active), np.zeros((0, M))
     ll = np.empty((K, M))
-    w = np.empty((K, M))
-    Rd = np.ascontiguousarray(np.diagonal(R, axis1=1, axis2=2))
-    bad_row = _jit()["update"](x.reshape(-1), res.core.reshape(-1), res.size.reshape(-1), rows,
-                               _flat(mu[rows], np.float64), _flat(z, np.float64), Rd.reshape(-1), _CTABLES,
-                               ll.reshape(-1), w.reshape(-1))
-    if bad_row >= 0:
-        raise np.linalg.LinAlgError(f"innovation covariance of track row {rows[bad_row]} is not positive definite")
-    mu[rows] = w
-    return x, res, floor_probabilities(mu, floor, active), ll
+    if K:
+        w = np.empty((K, M))
+        bad_row = _jit()["update"](x.reshape(-1), res.core.reshape(-1), res.size.reshape(-1), rows,
+                                   _flat(mu[rows], np.float64), _flat(z, np.float64), Rd.reshape(-1), _CTABLES,
+                                   ll.reshape(-1), w.reshape(-1))
+        if bad_row >= 0:
+            raise np.linalg.LinAlgError(f"innovation covariance of track row {rows[bad_row]} is not positive definite")
+        mu[rows] = w
+    _jit()["floor"](mu, np.ascontiguousarray(floor), np.ascontiguousarray(active))
+    return x, res, mu, ll
 
 
 def init_compact(z: np.ndarray, P0_diag: np.ndarray, mu0: np.ndarray) -> tuple[np.ndarray, CompactCov, np.ndarray]:

@@ -23,7 +23,9 @@ Damping Window (IMM-MOT, eq. 4 and 9), at frame ``t`` of a track born at frame 0
     s(t) = sum_i w_i f(i - t) / sum_i f(i - t),   w_i = 1 if associated at frame i else 0,
 
 with ``i`` over the last ``window`` frames of the track (``t - window < i <= t``, both sums),
-so a track younger than the window uses all its frames. The damping function ``f`` is:
+so a track younger than the window uses all its frames. ``f`` counts in the paper's frames
+(nuScenes key frames, 2 Hz); ``dw.time_scale`` = k evaluates ``f((i - t) / k)`` so that a source
+at k times the rate damps over the same time (a window of k x 50 frames keeps the same horizon). The damping function ``f`` is:
 
 * ``atan_official``: ``f(x) = (atan(x) / 1.7 + 1) / 2`` (the official code). It meets eq. 5
   (f > 0), eq. 7 (increasing) and eq. 8 (f(0) = 1/2) but *not* eq. 6: ``f -> (1 - pi/3.4)/2
@@ -134,9 +136,10 @@ def damping_function(name: DampingName, tau: float = 5.0) -> Callable[[np.ndarra
     raise ValueError(f"unknown damping function {name!r}")
 
 
-def damping_weights(name: DampingName, window: int, tau: float = 5.0) -> np.ndarray:
-    """``f(-(0..window-1))``: the weight of lag 0 (the current frame) first."""
-    return damping_function(name, tau)(-np.arange(window, dtype=np.float64))
+def damping_weights(name: DampingName, window: int, tau: float = 5.0, time_scale: float = 1.0) -> np.ndarray:
+    """``f(-(0..window-1) / time_scale)``: the weight of lag 0 (the current frame) first; ``time_scale``
+    frames per unit of f's argument (1: the paper's, one unit per frame)."""
+    return damping_function(name, tau)(-np.arange(window, dtype=np.float64) / time_scale)
 
 
 # ----------------------------------------------------------------------------- config
@@ -148,7 +151,10 @@ class DWConfig:
 
     function: DampingName = "atan_official"
     window: int | None = 50  # frames (lags 0..window-1); None = unbounded, "exp" only (O(1) recursion)
-    tau: float = 5.0  # "exp" only: f(x) = exp(x / tau), in frames
+    tau: float = 5.0  # "exp" only: f(x) = exp(x / tau), in units of f's argument (frames at time_scale 1)
+    # frames per unit of f's argument: eq. 4 evaluates f((i - t) / time_scale). 1 = the paper (nuScenes key
+    # frames, 2 Hz); 5 at 10 Hz keeps the damping's time span (a once-seen track dies after the same seconds)
+    time_scale: float = 1.0
     active: float = 0.3  # s >= active -> ACTIVE
     tentative: float = 0.05  # tentative <= s < active -> TENTATIVE; s < tentative -> DEAD
     min_hits: int = 1  # 1 = born ACTIVE (official)
@@ -160,6 +166,7 @@ class DWConfig:
         elif self.function != "exp":
             raise bad("window", "window: null (unbounded) needs function 'exp' (the atan weights do not decay to 0)")
         check_range("tau", self.tau, lo=0.0, lo_open=True)
+        check_range("time_scale", self.time_scale, lo=0.0, lo_open=True)
         check_range("active", self.active, 0.0, 1.0)
         check_range("tentative", self.tentative, 0.0, 1.0)
         if self.active < self.tentative:
@@ -412,13 +419,13 @@ class LifecycleManager:
         self._c_fusion = np.array([_FUSION_CODE[c.confidence.fusion] for c in cfgs], np.int8)
         # DW: ring width = the longest finite window among DW classes (>= 1 so the ring is well defined)
         self._unbounded = np.array([c.kind == "dw" and c.dw.window is None for c in cfgs])
-        self._exp_a = np.array([math.exp(-1.0 / c.dw.tau) for c in cfgs])  # a = f(-1)/f(0) for exp
+        self._exp_a = np.array([math.exp(-1.0 / (c.dw.tau * c.dw.time_scale)) for c in cfgs])  # a = f(-1/ts)/f(0)
         windows = [c.dw.window for c in cfgs if c.kind == "dw" and c.dw.window is not None]
         self._W = max(windows, default=1)
         self._wts = np.zeros((C, self._W))  # wts[k, lag] = f_k(-lag) for lag < window_k, else 0
         for k, c in enumerate(cfgs):
             if c.kind == "dw" and c.dw.window is not None:
-                self._wts[k, : c.dw.window] = damping_weights(c.dw.function, c.dw.window, c.dw.tau)
+                self._wts[k, : c.dw.window] = damping_weights(c.dw.function, c.dw.window, c.dw.tau, c.dw.time_scale)
         self._cum = np.cumsum(self._wts, axis=1)  # denominator of eq. 4 for a track of age j: cum[k, min(j, W-1)]
         self._lags = np.arange(self._W)
         # which kinds occur at all: a frame skips the arithmetic of kinds no class uses

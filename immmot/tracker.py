@@ -84,6 +84,7 @@ class _Params:
     log_floor: np.ndarray  # (C,)
     q: np.ndarray  # (C, NQ)
     R: np.ndarray  # (C, 9, 9)
+    R_diag: np.ndarray  # (C, 9) the diagonals of R (R is diagonal)
     P0: np.ndarray  # (C, 14)
 
 
@@ -94,6 +95,7 @@ def _params(cfg: TrackerConfig) -> _Params:
         PI=imm.markov, mu0=imm.initial, mask=imm.mask, log_floor=imm.log_mu_floor,
         q=noise_table([c.noise for c in cm]),
         R=np.stack([c.measurement.R() for c in cm]),
+        R_diag=np.stack([np.diagonal(c.measurement.R()) for c in cm]),
         P0=np.stack([initial_covariance_diag(c.noise, c.measurement) for c in cm]),
     )
 
@@ -204,8 +206,8 @@ class Tracker:
         if T:
             z = measurements(kdet.take(cols))
             update = update_compact if self._imm is None else self._imm.update_step
-            x, _, mu, ll = update(xp, Cp, c_bar, z, p.R[lab[rows]], rows, p.log_floor[lab], p.mask[lab],
-                                  inplace=True)
+            R = p.R[lab[rows]] if self._imm is not None else p.R_diag[lab[rows]]  # (K, 9) diagonals: update_compact
+            x, _, mu, ll = update(xp, Cp, c_bar, z, R, rows, p.log_floor[lab], p.mask[lab], inplace=True)
         else:
             x, mu, ll = xp, c_bar, np.zeros((0, len(MODEL_NAMES)))
         loglik = np.full((T, len(MODEL_NAMES)), np.nan)

@@ -168,6 +168,13 @@ def test_predict_and_update_compact_match_the_reference(use: bool) -> None:
     close(imm.unpack_cov(cu)[live], ref[1][live])
     close(mu, ref[2])
     close(ll, ref[3])
+    # R given as its diagonals: the same update
+    xd, cd, mud, lld = imm.update_compact(ref_x.copy(), imm.pack_cov(ref_P, ref_c), ref_c, z,
+                                          np.diagonal(R, axis1=1, axis2=2).copy(), rows, s["floor"], s["mask"],
+                                          use_numba=use)
+    close(xd[live], ref[0][live])
+    close(mud, ref[2])
+    close(lld, ref[3])
     Rc = R.copy()
     Rc[:, 0, 1] = Rc[:, 1, 0] = 0.01
     with pytest.raises(ValueError, match="diagonal"):
@@ -326,6 +333,7 @@ def test_tracker_reports_agree(monkeypatch: pytest.MonkeyPatch) -> None:
         return xp, imm.CompactCov(out.core[:T], out.size[:T]), c_bar
 
     def plain_update(xp, Cp, c_bar, z, R, rows, floor, mask, *, inplace):
+        R = R[:, :, None] * np.eye(MEAS_DIM) if R.ndim == 2 else R  # the tracker passes R's diagonals
         x, P, mu, ll = imm.update(xp, imm.unpack_cov(Cp), c_bar, z, R, rows, floor, mask)
         packed = imm.pack_cov(P, c_bar)
         xp[...], Cp.core[...], Cp.size[...] = x, packed.core, packed.size
@@ -366,3 +374,26 @@ def test_fused_mean_matches_fuse() -> None:
         np.testing.assert_allclose(mo.wrap(got[:, THETA] - ref[:, THETA]), 0.0, atol=1e-12)
         assert np.all((got[:, THETA] >= -np.pi) & (got[:, THETA] < np.pi))
     assert imm.fused_mean(np.zeros((0, 4, STATE_DIM)), np.zeros((0, 4))).shape == (0, STATE_DIM)
+
+
+def test_floor_kernel_matches_floor_probabilities() -> None:
+    """The compiled floor (rows with an entry below the floor, masked entries, several passes) equals the
+    numpy projection; rows already above the floor are left as they are."""
+    rng = np.random.default_rng(17)
+    T = 400
+    mu = rng.dirichlet(np.full(4, 0.3), T)
+    mu[::5, 0] = 0.0
+    active = rng.random((T, 4)) > 0.2
+    active[:, 1] = True
+    mu = np.where(active, mu, 0.0)
+    mu /= mu.sum(axis=1, keepdims=True)
+    floor = rng.choice([1e-3, 0.05, 0.2], T)
+    ref = imm.floor_probabilities(mu, floor, active)
+    got = mu.copy()
+    imm._jit()["floor"](got, floor, active)
+    close(got, ref, 1e-14)
+    np.testing.assert_allclose(got.sum(axis=1), 1.0, atol=1e-14)
+    assert np.all(got[active] >= floor[np.nonzero(active)[0]] * (1 - 1e-14)) and np.all(got[~active] == 0)
+    ok = np.all(np.where(active, mu >= floor[:, None], True), axis=1)
+    assert ok.any() and (~ok).any()
+    np.testing.assert_array_equal(got[ok], mu[ok])

@@ -96,6 +96,46 @@ def test_dw_exp_windowed_and_unbounded_match_eq4() -> None:
                 assert scores[t, j] == pytest.approx(dw_by_hand(w, t, f_exp(3.0), window), abs=1e-12)
 
 
+@pytest.mark.parametrize("use_numba", [True, False])
+def test_dw_time_scale_evaluates_f_at_scaled_lags(use_numba: bool) -> None:
+    """time_scale k: eq. 4 with f((i - t) / k), for atan (windowed) and exp (windowed and unbounded). The same
+    time course at 5x the rate (every 2 Hz frame seen as 5 frames, k = 5, a 5x window) gives a car track seen
+    in its first 2 Hz frame only about the same life: 8 frames = 4.0 s at 2 Hz, 49 frames = 4.9 s at 10 Hz
+    (both where eq. 4 by hand first falls below the car's tentative 0.05; the finer sum of the decreasing f
+    weighs the seen frames a little more), not 8 frames = 0.8 s as without the time scale."""
+    n, k = 150, 5.0
+    conds = list(conditions(n).values())
+    for function, window, f in (("atan_official", 250, f_atan), ("exp", 100, f_exp(3.0)), ("exp", None, f_exp(3.0))):
+        lm = LifecycleManager(never_dies(function=function, tau=3.0, window=window, time_scale=k), use_numba=use_numba)
+        scores = run_patterns(lm, conds)
+        for j, w in enumerate(conds):
+            for t in range(0, n, 7):
+                assert scores[t, j] == pytest.approx(dw_by_hand(w, t, lambda x: f(x / k), window), abs=1e-12)
+
+    def death_frame(time_scale: float, window: int) -> int:
+        cfg = default_lifecycle_config("car")
+        cfg = dataclasses.replace(cfg, dw=dataclasses.replace(cfg.dw, time_scale=time_scale, window=window))
+        lm = LifecycleManager({"car": cfg}, use_numba=use_numba)
+        lm.birth(np.array([CAR]), np.array([0.9]))
+        for t in range(1, 400):
+            seen = t < time_scale  # the first 2 Hz frame: frames 0 .. k-1
+            lm.step(np.array([seen]), np.array([0.9 if seen else np.nan]))
+            if lm.status[0] == DEAD:
+                return t
+        raise AssertionError("never died")
+
+    def by_hand(k: float, window: int) -> int:
+        w = [i < k for i in range(400)]
+        return next(t for t in range(1, 400) if dw_by_hand(w, t, lambda x: f_atan(x / k), window) < 0.05)
+
+    assert (death_frame(1.0, 50), death_frame(5.0, 250)) == (by_hand(1.0, 50), by_hand(5.0, 250)) == (8, 49)
+    assert death_frame(1.0, 250) == 8  # without the time scale the window does not matter: 0.8 s at 10 Hz
+    with pytest.raises(ConfigError, match="must be > 0"):
+        DWConfig(time_scale=0.0)
+    with pytest.raises(ConfigError, match="car.dw.time_scale"):
+        lifecycle_config_from_mapping("car", {"dw": {"time_scale": -1}}, "car")
+
+
 def test_dw_thousand_frame_tracks_and_mixed_windows() -> None:
     """1000-frame tracks of two classes with different windows and functions, born at different frames."""
     cfg = never_dies()
