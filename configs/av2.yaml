@@ -18,10 +18,13 @@
 #    x5 would report every clutter-born track for 6 frames instead of 2.
 #    On the shipped log the three variants (nuScenes config, this one, this one with
 #    punish_num x5) differ by < 0.02 AMOTA: one 15 s log cannot tell them apart (README).
-#  * DW window 50 -> 250 frames (the same 25 s horizon). The atan damping function itself
-#    is defined per frame (lifecycle.py has no time scale): a track seen once and then lost
+#  * DW window 50 -> 250 frames (the same 25 s horizon). The atan damping function is
+#    evaluated per frame (dw.time_scale 1, the paper's): a track seen once and then lost
 #    dies after 8 unmatched frames, 0.8 s here vs 4 s at 2 Hz; a mature car track is demoted
 #    after 162 frames (16 s; 13.5 s at 2 Hz) and dies after 236 (24 s; 23 s at 2 Hz).
+#    dw.time_scale: 5 (f at lag / 5: a track seen for one 2 Hz frame's worth then lives 4.9 s)
+#    measured AMOTA 0.705 vs 0.714 on the shipped log (pedestrian 0.715 vs 0.769, car FP 34 vs
+#    48; simulated detections, seed 0): not adopted, one 15 s log cannot tell them apart.
 preprocess:
   dbse:
     enabled: true

@@ -24,17 +24,16 @@ Frames follow nuScenes exactly where it matters:
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from immmot.classes import CLASS_INDEX
 from immmot.data.json_stream import stream_array
+from immmot.data.results_io import read_json
 from immmot.errors import InputError
 from immmot.frames import Detections, Frame, GroundTruth
 from immmot.geometry_pose import pose_matrix, quat_to_yaw, transform_points
@@ -59,14 +58,6 @@ def _version_dir(dataroot: str | Path, version: str) -> Path:
         raise InputError(f"nuScenes version folder {table_dir} not found; versions present in {root}: "
                          f"{', '.join(present) if present else 'none'}")
     return table_dir
-
-
-def _read_json(path: Path) -> Any:
-    try:
-        with open(path, encoding="utf-8") as f:
-            return json.load(f)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
 
 
 def load_tables(dataroot: str | Path, version: str, tables: tuple[str, ...],
@@ -101,7 +92,7 @@ def _custom_splits(dataroot: str | Path, version: str) -> tuple[Path, dict[str, 
     path = _version_dir(dataroot, version) / "splits.json"
     if not path.is_file():
         return path, {}
-    data = _read_json(path)
+    data = read_json(path)
     if not isinstance(data, dict) or not all(
             isinstance(v, list) and all(isinstance(s, str) for s in v) for v in data.values()):
         raise InputError(f"{path}: expected an object mapping split names to lists of scene names")
