@@ -1146,15 +1146,18 @@ def _k_fused_mean(x, w, out):  # pragma: no cover - compiled
                 top = m
         inv = 1.0 / max(s, 1e-300)
         for k in range(n):
-            a = 0.0
-            for m in range(M):
-                a += w[t, m] * x[t, m, k]
-            out[t, k] = a * inv
+            out[t, k] = 0.0
+        for m in range(M):
+            wm = w[t, m] * inv
+            for k in range(n):
+                out[t, k] += wm * x[t, m, k]
         ref = x[t, top, THETA]
         a = 0.0
-        for m in range(M):
-            a += w[t, m] * ((x[t, m, THETA] - ref + math.pi) % two_pi - math.pi)
-        out[t, THETA] = (ref + a * inv + math.pi) % two_pi - math.pi
+        for m in range(M):  # (d + pi) mod 2 pi - pi, by floor (float % is a slow fmod)
+            d = x[t, m, THETA] - ref
+            a += w[t, m] * (d - two_pi * math.floor((d + math.pi) / two_pi))
+        m_ = ref + a * inv
+        out[t, THETA] = m_ - two_pi * math.floor((m_ + math.pi) / two_pi)
 
 
 def fused_mean(x: np.ndarray, w: np.ndarray, *, use_numba: bool | None = None) -> np.ndarray:
