@@ -4,6 +4,11 @@ Layout (struct of arrays, model axis in :data:`immmot.state.MODEL_NAMES` order):
 
     x (T, M, n)   P (T, M, n, n)   mu (T, M)   PI (T, M, M) rows = "from", rows sum to 1
 
+The tracker keeps the covariances in the compact layout :class:`CompactCov` (per track M core
+blocks 11 x 11 plus 3 size variances shared by the models, exact for its states; see "compiled IMM
+cycle") and calls :func:`predict_compact` / :func:`update_compact` / :func:`init_compact`; the
+functions on full ``P`` below are the reference and the public full-layout API.
+
 One cycle (Blom & Bar-Shalom)::
 
     x0, P0, c_bar = mix(x, P, mu, PI)          # c_bar_j = sum_i PI_ij mu_i
