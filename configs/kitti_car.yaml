@@ -8,10 +8,11 @@
 #  * No ego poses in this layout: tracking runs in the camera frame. A parked car drifts towards
 #    the camera at the ego's speed, and the whole scene swings when the ego turns, so apparent
 #    accelerations are larger than an inertial frame's (process noise below).
-#  * No velocity from the detector (CenterPoint measures it; PointRCNN does not): vx, vy get a
-#    30 m/s measurement std, i.e. the zero the source feeds carries no information (a converged
-#    velocity variance ~0.5 (m/s)^2 is pulled by P / R ~ 5e-4 per frame) and a newborn track's
-#    velocity prior is 30 m/s wide; the velocity comes from the positions.
+#  * No velocity from the detector (CenterPoint measures it; PointRCNN does not): `velocity: false`,
+#    so vx, vy are not measured (R_vv = +inf: they drop out of the update, the exact limit) and
+#    std_vxy is only a newborn track's velocity prior (30 m/s wide, starting at 0); the velocity
+#    comes from the positions. (Before, a 30 m/s measurement std on the zeros the source feeds:
+#    sequence 0001 Car MOTA 0.564 then, 0.568 now, FP 977 -> 967; the best-threshold MOTA 0.818 in both.)
 #  * Scores are PointRCNN logits mapped by 1 / (1 + exp(-raw / 4)) (immmot.data.kitti_source):
 #    the file's floor, logit(0.3) = -0.847, maps to 0.447.
 # None of these values was fitted to the shipped label file.
@@ -49,7 +50,8 @@ motion:
         std_l: 0.2
         std_h: 0.1
         std_theta: 0.1
-        std_vxy: 30.0     # no velocity measured (see the header)
+        std_vxy: 30.0     # prior std of a newborn's velocity (see the header)
+        velocity: false   # PointRCNN gives none
 association:
   stage1:
     # Kept at the paper's value (gIoU >= -0.31): at 10 Hz the prediction error is small once the

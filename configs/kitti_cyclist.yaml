@@ -25,7 +25,8 @@ motion:
         std_l: 0.15
         std_h: 0.1
         std_theta: 0.2
-        std_vxy: 30.0     # no velocity measured (kitti_car.yaml)
+        std_vxy: 30.0     # prior std of a newborn's velocity (kitti_car.yaml)
+        velocity: false   # PointRCNN gives none
 association:
   stage1:
     # The paper's value: a 1.7 m x 0.6 m box moves ~1-2 m per frame relative to the camera at a

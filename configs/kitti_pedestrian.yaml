@@ -29,7 +29,8 @@ motion:
         std_l: 0.08
         std_h: 0.1
         std_theta: 0.5    # body yaw of a 0.6 m box from LiDAR: barely observable
-        std_vxy: 30.0     # no velocity measured (kitti_car.yaml)
+        std_vxy: 30.0     # prior std of a newborn's velocity (kitti_car.yaml)
+        velocity: false   # PointRCNN gives none
 association:
   stage1:
     # The paper's permissive value (gIoU >= -0.69): a 0.6 m box on the pavement moves ~1 m per frame

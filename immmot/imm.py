@@ -327,6 +327,8 @@ def update(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: 
     ``A = P - K (H P)``, ``P = A - (A H^T - K R) K^T``;
     ``log L = -1/2 (|L^-1 y|^2 + 2 sum log diag L + 9 log 2 pi)``.
     ``mu_j ∝ c_bar_j L_j`` by log-sum-exp, floored at ``exp(log_mu_floor)`` (scalar or (T,)).
+    A component whose variance in R is +inf is not measured (an unmeasured velocity): the exact
+    limit, its rows drop out of H (and its term out of the likelihood).
     Unmatched tracks keep the prediction and ``mu = c_bar`` (floored the same way; a no-op
     when every Markov entry exceeds the floor). Models with ``c_bar = 0`` or ``mask`` False
     get ``mu = 0`` and ``loglik = -inf``.
@@ -347,6 +349,15 @@ def update(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: 
     every = K == T and bool(np.all(rows == np.arange(T)))  # all matched, in order: no gather/scatter
     xs, Ps, wc = (xp, Pp, mu) if every else (xp[rows], Pp[rows], mu[rows])
     act = wc > 0
+    # components with R = +inf are not measured (an unmeasured velocity): the exact limit is H without
+    # their rows, done here with y = 0, their rows and columns of H P H^T and P H^T zeroed and S_aa = 1
+    unmeasured = ~np.isfinite(np.diagonal(R, axis1=1, axis2=2))  # (K, 9)
+    if unmeasured.any():
+        kk, aa = np.nonzero(unmeasured)
+        R = R.copy()
+        R[kk, aa, :] = 0.0
+        R[kk, :, aa] = 0.0
+        R[kk, aa, aa] = 1.0
     # heading flips are decided against the predicted heading of the most probable model
     z = z.copy()
     z[:, MEAS_THETA], _ = align_heading(z[:, MEAS_THETA], _heaviest(xs[..., THETA], wc))
@@ -355,6 +366,12 @@ def update(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: 
     HP = _meas_rows(Ps)  # H P, (K, M, 9, n)
     PHt = _meas_cols(Ps)  # P H^T, (K, M, n, 9)
     S = _meas_cols(HP)  # H P H^T
+    if unmeasured.any():
+        um = unmeasured[:, None, :]  # (K, 1, 9)
+        y = np.where(um, 0.0, y)
+        HP = np.where(um[..., None], 0.0, HP)
+        PHt = np.where(um[:, :, None, :], 0.0, PHt)
+        S = np.where(um[..., None] | um[:, :, None, :], 0.0, S)
     S += R[:, None]
     Li, d = _tri_inv(np.linalg.cholesky(S))  # L^-1, 1 / diag(L)
     Sinv = np.ascontiguousarray(np.swapaxes(Li, -1, -2)) @ Li  # S^-1 = L^-T L^-1
@@ -362,7 +379,8 @@ def update(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: 
     Kt = np.ascontiguousarray(np.swapaxes(Kg, -1, -2))  # K^T
     wy = (Li @ y[..., None])[..., 0]  # whitened innovation L^-1 y
     logdet = -2.0 * np.sum(np.log(d), axis=-1)  # log det S = 2 sum log L_ii
-    ll = -0.5 * (np.sum(wy * wy, axis=-1) + logdet + MEAS_DIM * _LOG_2PI)
+    n_meas = (MEAS_DIM - np.count_nonzero(unmeasured, axis=1))[:, None]  # (K, 1)
+    ll = -0.5 * (np.sum(wy * wy, axis=-1) + logdet + n_meas * _LOG_2PI)
     xu = xs + (Kg @ y[..., None])[..., 0]
     xu[..., THETA] = wrap(xu[..., THETA])
     A = Kg @ HP
@@ -941,8 +959,9 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
     R diagonal and the sizes decoupled: the update is a 6-D update of the core (x, y, z, vx, vy,
     theta: ``mc`` in core numbering, ``mz`` in the measurement) per live model and three scalar
     updates of the shared sizes, once per track; ``log L = log L_core + log L_size``, exactly the
-    9-D likelihood of :func:`update` (S is block diagonal). K is kept transposed (``Kt = S^-1 H P``).
-    Returns -1, or the index k of the first row whose S is not positive definite."""
+    9-D likelihood of :func:`update` (S is block diagonal). A component with ``Rd = +inf`` is not
+    measured: it drops out (the exact limit; an unmeasured velocity). K is kept transposed
+    (``Kt = S^-1 H P``). Returns -1, or the index k of the first row whose S is not positive definite."""
     (q_cflat, qw_core, mc, mz) = tc
     M = M_MODELS
     n = STATE_DIM
@@ -955,6 +974,7 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
     core = _CORE
     K = rows.shape[0]
     zz = np.empty(nz)
+    act = np.empty(nm, np.int64)
     y = np.empty(nm)
     HP = np.empty(nm * nc)
     Sm = np.empty(nm * nm)
@@ -981,16 +1001,27 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
         th = zz[mz[mt]]
         if abs(_k_wrap(th - x[(r * M + best) * n + THETA])) > 0.5 * math.pi:
             zz[mz[mt]] = _k_wrap(th + math.pi)
+        na = 0  # the measured core components of this row (Rd finite), theta's place among them
+        mta = -1
+        for a in range(nm):
+            if Rd[k * nz + mz[a]] < math.inf:
+                if a == mt:
+                    mta = na
+                act[na] = a
+                na += 1
         # ---- the shared sizes: scalar Kalman updates (Joseph form), their share of the log-likelihood
         lls = 0.0
         if first >= 0:
             for s in range(ns):
-                p = S[r * ns + s]
+                xs[s] = x[(r * M + first) * n + _SZ0 + s]
                 rv = Rd[k * nz + _SZ0 + s]
+                if not rv < math.inf:
+                    continue  # not measured
+                p = S[r * ns + s]
                 sv = p + rv
-                ys = zz[_SZ0 + s] - x[(r * M + first) * n + _SZ0 + s]
+                ys = zz[_SZ0 + s] - xs[s]
                 g = p / sv
-                xs[s] = x[(r * M + first) * n + _SZ0 + s] + g * ys
+                xs[s] += g * ys
                 S[r * ns + s] = (1.0 - g) * (1.0 - g) * p + g * g * rv
                 lls -= 0.5 * (ys * ys / sv + math.log(sv) + log2pi)
         for m in range(M):
@@ -998,18 +1029,20 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
                 continue  # a dead slot (masked model) keeps its prediction
             bx = (r * M + m) * n
             bc = (r * M + m) * cc
-            for a in range(nm):
-                y[a] = zz[mz[a]] - x[bx + core[mc[a]]]
+            for u in range(na):
+                a = act[u]
+                y[u] = zz[mz[a]] - x[bx + core[mc[a]]]
                 ra = bc + mc[a] * nc
                 for b in range(nc):
-                    HP[a * nc + b] = C[ra + b]
-            y[mt] = _k_wrap(y[mt])
-            for a in range(nm):
-                for b in range(nm):
-                    Sm[a * nm + b] = HP[a * nc + mc[b]]
-                Sm[a * nm + a] += Rd[k * nz + mz[a]]
+                    HP[u * nc + b] = C[ra + b]
+            if mta >= 0:
+                y[mta] = _k_wrap(y[mta])
+            for u in range(na):
+                for v in range(na):
+                    Sm[u * nm + v] = HP[u * nc + mc[act[v]]]
+                Sm[u * nm + u] += Rd[k * nz + mz[act[u]]]
             # Cholesky S = L L^T, L^-1 by forward substitution
-            for a in range(nm):
+            for a in range(na):
                 for b in range(a + 1):
                     s = Sm[a * nm + b]
                     for c in range(b):
@@ -1020,7 +1053,7 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
                         Lo[a * nm + a] = math.sqrt(s)
                     else:
                         Lo[a * nm + b] = s / Lo[b * nm + b]
-            for a in range(nm):
+            for a in range(na):
                 dinv[a] = 1.0 / Lo[a * nm + a]
                 Li[a * nm + a] = dinv[a]
                 for b in range(a):
@@ -1029,31 +1062,31 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
                         s += Lo[a * nm + c] * Li[c * nm + b]
                     Li[a * nm + b] = -s * dinv[a]
             # S^-1 = L^-T L^-1 (into Sm), K^T = S^-1 (H P)
-            for a in range(nm):
-                for b in range(a, nm):
+            for a in range(na):
+                for b in range(a, na):
                     s = 0.0
-                    for c in range(b, nm):
+                    for c in range(b, na):
                         s += Li[c * nm + a] * Li[c * nm + b]
                     Sm[a * nm + b] = s
                     Sm[b * nm + a] = s
-            for a in range(nm):
+            for a in range(na):
                 for b in range(nc):
                     Kt[a * nc + b] = 0.0
-                for c in range(nm):
+                for c in range(na):
                     f = Sm[a * nm + c]
                     for b in range(nc):
                         Kt[a * nc + b] += f * HP[c * nc + b]
             # log-likelihood from the whitened innovation L^-1 y
             q2 = 0.0
             logdet = 0.0
-            for a in range(nm):
+            for a in range(na):
                 s = 0.0
                 for c in range(a + 1):
                     s += Li[a * nm + c] * y[c]
                 q2 += s * s
                 logdet -= 2.0 * math.log(dinv[a])
-            ll[bw + m] = -0.5 * (q2 + logdet + nm * log2pi) + lls
-            for c in range(nm):
+            ll[bw + m] = -0.5 * (q2 + logdet + na * log2pi) + lls
+            for c in range(na):
                 f = y[c]
                 for b in range(nc):
                     x[bx + core[b]] += f * Kt[c * nc + b]
@@ -1063,18 +1096,18 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
             # Joseph form, H a selection: A = P - K (H P), B = A H^T - K R, P = A - B K^T (upper, mirrored)
             for a in range(cc):
                 A[a] = C[bc + a]
-            for c in range(nm):
+            for c in range(na):
                 for a in range(nc):
                     f = Kt[c * nc + a]
                     for b in range(nc):
                         A[a * nc + b] -= f * HP[c * nc + b]
             for a in range(nc):
-                for b in range(nm):
-                    B[a * nm + b] = A[a * nc + mc[b]] - Kt[b * nc + a] * Rd[k * nz + mz[b]]
+                for b in range(na):
+                    B[a * nm + b] = A[a * nc + mc[act[b]]] - Kt[b * nc + a] * Rd[k * nz + mz[act[b]]]
             for a in range(nc):
                 for b in range(a, nc):
                     s = A[a * nc + b]
-                    for c in range(nm):
+                    for c in range(na):
                         s -= B[a * nm + c] * Kt[c * nc + b]
                     C[bc + a * nc + b] = s
                     C[bc + b * nc + a] = s
@@ -1290,7 +1323,8 @@ def update_compact(xp: np.ndarray, cov: CompactCov, c_bar: np.ndarray, z: np.nda
                           for a in (xp, cov.core, cov.size))
     if not _use_numba(use_numba):
         if R.ndim == 2:
-            R = Rd[:, :, None] * np.eye(MEAS_DIM)
+            R = np.zeros((K, MEAS_DIM, MEAS_DIM))
+            R[:, np.arange(MEAS_DIM), np.arange(MEAS_DIM)] = Rd
         x, P, mu, ll = update_step(xp, unpack_cov(cov), c_bar, z, R, rows, log_mu_floor, mask, use_numba=False)
         packed = pack_cov(P, c_bar)
         if own:

@@ -130,7 +130,12 @@ _QI = {name: i for i, name in enumerate(NOISE_PARAMS)}
 
 @dataclass(frozen=True, kw_only=True)
 class MeasurementNoise:
-    """Detector noise of one class (standard deviations); gives the same R to every model."""
+    """Detector noise of one class (standard deviations); gives the same R to every model.
+
+    ``velocity: false`` for detectors without a velocity (PointRCNN on KITTI, the AB3DMOT CenterPoint
+    text files): vx, vy are then not measured — their variance in R is +inf, which the update treats
+    as the exact limit (those rows drop out of the update and of the likelihood) — and ``std_vxy``
+    is only the prior std of a newborn track's velocity (which starts at 0)."""
 
     std_xy: float = 0.25
     std_z: float = 0.15
@@ -139,18 +144,22 @@ class MeasurementNoise:
     std_h: float = 0.10
     std_vxy: float = 0.4
     std_theta: float = 0.10
+    velocity: bool = True
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            check_range(f.name, getattr(self, f.name), lo=0.0, lo_open=True)
+            if f.name != "velocity":
+                check_range(f.name, getattr(self, f.name), lo=0.0, lo_open=True)
 
     def std(self) -> np.ndarray:
-        """Standard deviations in measurement order ``[x, y, z, w, l, h, vx, vy, theta]``."""
-        return np.array([self.std_xy, self.std_xy, self.std_z, self.std_w, self.std_l, self.std_h,
-                         self.std_vxy, self.std_vxy, self.std_theta])
+        """Standard deviations in measurement order ``[x, y, z, w, l, h, vx, vy, theta]`` (+inf for vx, vy
+        without ``velocity``)."""
+        v = self.std_vxy if self.velocity else math.inf
+        return np.array([self.std_xy, self.std_xy, self.std_z, self.std_w, self.std_l, self.std_h, v, v,
+                         self.std_theta])
 
     def R(self) -> np.ndarray:
-        """Measurement covariance (9, 9), diagonal."""
+        """Measurement covariance (9, 9), diagonal (+inf for an unmeasured velocity)."""
         return np.diag(self.std() ** 2)
 
 
@@ -211,9 +220,11 @@ def noise_table(noises: Sequence[MotionNoise]) -> np.ndarray:
 
 
 def initial_covariance_diag(motion: MotionNoise, meas: MeasurementNoise) -> np.ndarray:
-    """Diagonal (14,) of a newborn track's P: R for measured components, priors for the rest."""
+    """Diagonal (14,) of a newborn track's P: R for measured components, priors for the rest (and for vx, vy
+    when the class has no measured velocity: ``std_vxy`` is then their prior std)."""
     d = np.zeros(STATE_DIM)
     d[MEAS_IDX] = meas.std() ** 2
+    d[[VX, VY]] = meas.std_vxy ** 2  # measured: R; not measured: the prior of a velocity that starts at 0
     d[VZ] = motion.std_vz ** 2
     d[[AX, AY]] = motion.std_acc ** 2
     d[AZ] = motion.std_acc_z ** 2

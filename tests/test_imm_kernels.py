@@ -333,7 +333,10 @@ def test_tracker_reports_agree(monkeypatch: pytest.MonkeyPatch) -> None:
         return xp, imm.CompactCov(out.core[:T], out.size[:T]), c_bar
 
     def plain_update(xp, Cp, c_bar, z, R, rows, floor, mask, *, inplace):
-        R = R[:, :, None] * np.eye(MEAS_DIM) if R.ndim == 2 else R  # the tracker passes R's diagonals
+        if R.ndim == 2:  # the tracker passes R's diagonals
+            Rf = np.zeros((len(R), MEAS_DIM, MEAS_DIM))
+            Rf[:, np.arange(MEAS_DIM), np.arange(MEAS_DIM)] = R
+            R = Rf
         x, P, mu, ll = imm.update(xp, imm.unpack_cov(Cp), c_bar, z, R, rows, floor, mask)
         packed = imm.pack_cov(P, c_bar)
         xp[...], Cp.core[...], Cp.size[...] = x, packed.core, packed.size
@@ -397,3 +400,37 @@ def test_floor_kernel_matches_floor_probabilities() -> None:
     ok = np.all(np.where(active, mu >= floor[:, None], True), axis=1)
     assert ok.any() and (~ok).any()
     np.testing.assert_array_equal(got[ok], mu[ok])
+
+
+@pytest.mark.parametrize("use", [True, False])
+def test_unmeasured_velocity_is_the_limit_of_a_huge_variance(use: bool) -> None:
+    """R_vv = +inf (a detector without velocity): the kernel and the reference agree with each other and with
+    the limit R_vv -> large (1e10 m^2/s^2) on states, covariances and model probabilities; the
+    likelihood has 7 measured dimensions (9 - 2: the huge-variance run carries the two velocity terms)."""
+    s = _states(60, seed=23, shared_sizes=True)
+    T = len(s["x"])
+    xp, Pp, cb = imm.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], np.full(T, 0.5), s["q"], use_numba=True)
+    rows = np.sort(s["rng"].choice(T, 40, replace=False))
+    z = xp[rows, 0][:, MEAS_IDX] + s["rng"].normal(0, 0.5, (len(rows), MEAS_DIM))
+    z[:, 6:8] = 0.0  # what such a detector reports: nothing
+    R = s["R_c"][s["lab"][rows]].copy()
+    R_inf, R_big = R.copy(), R.copy()
+    R_inf[:, [6, 7], [6, 7]] = np.inf
+    R_big[:, [6, 7], [6, 7]] = 1e10
+    got = imm.update_step(xp, Pp, cb, z, R_inf, rows, s["floor"], s["mask"], use_numba=use)
+    ref = imm.update_step(xp, Pp, cb, z, R_inf, rows, s["floor"], s["mask"], use_numba=not use)
+    big = imm.update_step(xp, Pp, cb, z, R_big, rows, s["floor"], s["mask"], use_numba=False)
+    for g, r in zip(got, ref):
+        close(g, r)
+    live = (cb > 0) & s["mask"]
+    close(got[0][live], big[0][live], 1e-6)
+    close(got[1][live], big[1][live], 1e-6)
+    close(got[2], big[2], 1e-6)
+    fin = np.isfinite(got[3])
+    # the huge-variance run adds, per velocity component, -0.5 (v^2 / S + log S + log 2 pi) with S ~ 1e10
+    extra = big[3][fin] - got[3][fin]
+    np.testing.assert_allclose(extra, -(np.log(1e10) + np.log(2 * np.pi)), atol=1e-6)
+    assert imm.shared_size_structure(got[0], got[1], got[2]).all()
+    # the measured-velocity update moves the velocity towards z's 0; the unmeasured one does not see it
+    moved = imm.update_step(xp, Pp, cb, z, R, rows, s["floor"], s["mask"], use_numba=use)[0]
+    assert not np.allclose(moved[rows][..., 6:8], got[0][rows][..., 6:8])

@@ -177,6 +177,8 @@ def test_class_configs_combine_and_shared_keys_must_agree(tmp_path) -> None:
     assert not cfg.preprocess.dbse.enabled
     for c in ("car", "pedestrian", "bicycle"):
         assert cfg.motion.classes[c].measurement.std_vxy == 30.0
+        assert not cfg.motion.classes[c].measurement.velocity  # not measured: R_vv = +inf
+        assert np.isinf(cfg.motion.classes[c].measurement.R()[6, 6])
         assert cfg.lifecycle.classes[c].dw.min_hits == 3
     # overrides reach every class file
     cfg = kitti_tracker_config(["Car", "Pedestrian"], overrides=["association.gate=5.0"])

@@ -154,3 +154,21 @@ def test_turning_car_raises_turn_model_probability() -> None:
     assert during > 0.5, "turning models dominate within 3 frames of the turn start"
     assert after < 0.5, "and fall back within 4 frames of its end"
     assert np.argmax(turn_mass) in range(10, 20)
+
+
+def test_unmeasured_velocity_comes_from_the_positions() -> None:
+    """A detector without velocity (it reports 0): with ``velocity: false`` the tracks' velocity is estimated
+    from the positions (10 m/s within 0.5 m/s after 20 frames at 10 Hz); measuring the reported zeros with
+    a 0.4 m/s std instead holds it far below. One id per car throughout in both."""
+    out = {}
+    for measured in (True, False):
+        cfg = load_tracker_config(None, [f"motion.classes.car.measurement.velocity={str(measured).lower()}"])
+        tr = Tracker(cfg)
+        for k in range(20):
+            xy = np.array([[10.0 + k, 0.0], [10.0 + k, 8.0]])  # 1 m per 0.1 s frame: 10 m/s along x
+            rep = tr.step(_frame(k, _cars(xy, np.zeros((2, 2)), yaw=np.zeros(2)), dt=0.1))
+        out[measured] = rep
+        assert len(set(rep.track_id.tolist())) == 2 and rep.track_id.max() == 1
+    np.testing.assert_allclose(out[False].track_velocity[:, 0], 10.0, atol=0.5)
+    np.testing.assert_allclose(out[False].track_velocity[:, 1], 0.0, atol=0.5)
+    assert np.all(out[True].track_velocity[:, 0] < 7.0)

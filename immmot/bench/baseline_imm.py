@@ -107,6 +107,9 @@ class PerTrackIMM:
     # ---------------------------------------------------------------- Tracker hooks
 
     def bind(self, params) -> None:
+        if not np.all(np.isfinite(params.R)):
+            raise ValueError("the per-track filterpy baseline needs every measured component finite in R "
+                             "(a class with measurement.velocity: false has R_vv = +inf)")
         self._p = params
 
     def reset(self) -> None:

@@ -15,8 +15,8 @@ One run measures, on frames preloaded into memory (file reading excluded), only 
 * issue 3's target density (about 200 raw detections per frame): hand-built frames of 30 objects plus
   low-score clutter (:func:`target_frames`);
 * real density: the real CenterPoint detections of /work/shared/data/nuscenes-centerpoint (10 nuScenes
-  val scenes, ego frame, identity pose, 2 Hz; no velocity is measured, so the configs' velocity
-  std is 30 m/s as for KITTI);
+  val scenes, ego frame, identity pose, 2 Hz; no velocity is measured: ``velocity: false`` as for
+  KITTI);
 * peak memory of a full run of the demo world (a child process: ``ru_maxrss``, and the tracemalloc
   peak of the tracking part).
 
@@ -210,12 +210,13 @@ def centerpoint_frames(folder: Path, max_scenes: int | None = None) -> tuple[lis
 
 
 def no_velocity_config(cfg):
-    """``cfg`` with a 30 m/s velocity measurement std for every class (sources without velocity)."""
+    """``cfg`` for sources without velocity: vx, vy not measured, a 30 m/s prior for newborns (every class)."""
     import dataclasses
 
     from immmot.config import MotionConfig
 
-    classes = {c: dataclasses.replace(m, measurement=dataclasses.replace(m.measurement, std_vxy=30.0))
+    classes = {c: dataclasses.replace(m, measurement=dataclasses.replace(m.measurement, std_vxy=30.0,
+                                                                          velocity=False))
                for c, m in cfg.motion.classes.items()}
     return dataclasses.replace(cfg, motion=dataclasses.replace(cfg.motion, classes=classes)) \
         if isinstance(cfg.motion, MotionConfig) else cfg
@@ -514,7 +515,7 @@ def markdown(res: dict) -> str:
     if rd.get("available"):
         L += ["", f"Real files: {rd['files']} scenes, {rd['boxes_all_classes'] / rd['frames']:.1f} boxes per frame over "
               f"all classes, {rd['boxes_tracking_classes'] / rd['frames']:.1f} of the seven tracking classes (the "
-              "others are dropped); no velocity measured (std 30 m/s)."]
+              "others are dropped); no velocity measured (velocity: false)."]
     else:
         L += ["", f"Real density: skipped ({rd.get('reason')})."]
     b = res["baseline"]
@@ -718,7 +719,7 @@ def _real(res: dict, cfg, S: dict, echo: Callable) -> None:
     r = alternate({"real": lambda: replay(frames, rcfg)}, S["rounds"], lambda s: None)["real"]
     res["real_density"] = {"available": True, "folder": str(folder), **counts, "run": r,
                            "frame": "ego (identity pose), Z-up from the files' camera-style boxes, 2 Hz",
-                           "config": "configs/imm_mot_nuscenes.yaml with std_vxy = 30 m/s (no velocity in the files)"}
+                           "config": "configs/imm_mot_nuscenes.yaml with no velocity measured (velocity: false, 30 m/s newborn prior)"}
     echo(f"  {r['fps']:.1f} frames/s, {r['raw_dets']:.1f} dets/frame, {r['live_tracks']:.1f} live tracks")
 
 
