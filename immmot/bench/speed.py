@@ -293,6 +293,22 @@ def _summary(runs: list[dict]) -> dict:
     return best
 
 
+class MachineProbe:
+    """The machine's speed at a moment: ms per frame of a fixed replay (20 hand-built frames of 30 objects,
+    best of 3, process CPU). This VM's speed swings up to 2x within minutes, so each section of the run
+    records a reading before it: compare sections only at similar readings."""
+
+    def __init__(self, cfg) -> None:
+        self._frames = scaling_frames(30, 20, seed=7)
+        self._cfg = cfg
+        self.readings: list[dict] = []
+
+    def read(self, before: str) -> float:
+        ms = min(1e3 * r["cpu_s"] / r["frames"] for r in (replay(self._frames, self._cfg) for _ in range(3)))
+        self.readings.append({"before": before, "probe_ms_per_frame": ms})
+        return ms
+
+
 def alternate(variants: dict[str, Callable[[], dict]], rounds: int, echo: Callable) -> dict[str, dict]:
     """Each variant once per round, in turn (load changes hit them alike); a warm-up first."""
     runs: dict[str, list[dict]] = {k: [] for k in variants}
@@ -548,6 +564,15 @@ def markdown(res: dict) -> str:
     for r in res["scaling_workers"]:
         L.append(f"| {r['workers']} | {r['frames']} | {r['wall_s']:.2f} | {r['throughput_fps']:.1f} | "
                  f"{r['speedup_vs_1']:.2f} | {r['cpu_fps_per_worker']:.1f} |")
+    pr = res.get("machine_probe")
+    if pr:
+        base = pr[0]["probe_ms_per_frame"]
+        L += ["", "## Machine state during the run", "",
+              "A fixed replay (20 hand-built frames, 30 objects) timed before each section: this VM's speed "
+              "swings up to 2x within minutes, so compare figures of different sections only at similar readings.",
+              "", "| before | probe ms/frame | x first reading |", "|---|---|---|"]
+        for r in pr:
+            L.append(f"| {r['before']} | {r['probe_ms_per_frame']:.2f} | {r['probe_ms_per_frame'] / base:.2f} |")
     mem = res["memory"]
     L += ["", "## Peak memory", "",
           "| run | frames | peak RSS MB (VmHWM = ru_maxrss) | peak RSS after loading MB | tracemalloc peak of tracking MB |",
@@ -612,10 +637,16 @@ def run_speed(out: str | Path, *, quick: bool = False, force: bool = False, echo
             res["pipeline"] = {"world": {"config": "configs/synth_demo.yaml", "scenes": len(scenes),
                                          "frames": len(frames), "synth_s": time.monotonic() - t,
                                          "points_per_frame": float(np.mean([len(f.points) for f in frames]))}}
+            probe = MachineProbe(cfg)
+            probe.read("core pipeline")
             _pipeline(res, frames, cfg, tmp, S, echo)
+            probe.read("per-track baseline")
             _baseline(res, frames, cfg, S, echo)
+            probe.read("real density")
             _real(res, cfg, S, echo)
+            probe.read("target density")
             _target(res, cfg, S, echo)
+            probe.read("scaling with objects")
             del frames
             echo(f"scaling with objects per frame {S['objects']} ...")
             rows = []
@@ -626,7 +657,10 @@ def run_speed(out: str | Path, *, quick: bool = False, force: bool = False, echo
                 rows.append(r)
                 echo(f"  {n} objects: {r['fps']:.1f} frames/s, {r['live_tracks']:.0f} live tracks")
             res["scaling_objects"] = rows
+            probe.read("scaling with workers")
             _workers(res, world, scenes, S, echo)
+            probe.read("end")
+            res["machine_probe"] = probe.readings
             echo("peak memory (child processes) ...")
             mem = {"core": memory_run(world, False, tmp)}
             if res["pipeline"]["recording"].get("available"):
