@@ -116,9 +116,6 @@ _OUT_LAST, _OUT_TRACK, _OUT_TIMES = 0, 1, 2
 _FUSION_CODE = {"multiplication": 0, "parallel_addition": 1, "max": 2, "replace": 3}
 # reasons for DIED
 _D_SCORE, _D_AGE, _D_TENTATIVE = 0, 1, 2
-# event flags of the compiled step, one bit per kind
-_F_CONFIRMED, _F_DEMOTED, _F_PROMOTED, _F_DIED = 1, 2, 4, 8
-
 _HAVE_NUMBA = _importlib_util.find_spec("numba") is not None
 USE_NUMBA = _HAVE_NUMBA and _os.environ.get("IMMMOT_NUMBA", "1") != "0"
 """Whether :meth:`LifecycleManager.step` uses its compiled kernel by default (``IMMMOT_NUMBA=0``: the numpy code)."""
@@ -625,7 +622,7 @@ class LifecycleManager:
         self._s = LifecycleState(lab, status, confirmed_before | (status == ACTIVE), hits, age, tsu, streak, score,
                                  last_det, s.hist, exp_num, exp_den)
         cause = np.where(low, _D_SCORE, np.where(aged, _D_AGE, _D_TENTATIVE))
-        return self._events(ev_rows, cause)
+        return self._events_of(ev_rows, cause)
 
     def _step_compiled(self, assoc: np.ndarray, det: np.ndarray) -> LifecycleEvents:
         """:meth:`step` (after its checks) in one compiled pass over the tracks (:func:`_k_step`): the same
@@ -633,7 +630,7 @@ class LifecycleManager:
         s = self._s
         T = len(s)
         self._col = (self._col + 1) % self._W
-        out_i = np.empty((5, T), np.int64)  # hits, age, tsu, streak, event flags
+        out_i = np.empty((5, T), np.int64)  # hits, age, tsu, streak, event kind (0: none)
         out_f = np.empty((4, T))  # score, last_det, exp_num, exp_den
         status = np.empty(T, np.int8)
         confirmed = np.empty(T, np.bool_)
@@ -643,21 +640,24 @@ class LifecycleManager:
                        self._col, self._kind, self._hi, self._lo, self._min_hits, self._max_age, self._c_sub,
                        self._c_decay, self._c_fusion, self._unbounded, self._exp_a, self._rots[self._col], self._cum,
                        status, confirmed, out_i, out_f, cause)
-        hits, age, tsu, streak, flags = out_i
+        hits, age, tsu, streak, kind = out_i
         self._s = LifecycleState(s.label, status, confirmed, hits, age, tsu, streak, out_f[0], out_f[1], s.hist,
                                  out_f[2], out_f[3])
-        ev_rows = [np.flatnonzero(flags & f) for f in (_F_CONFIRMED, _F_DEMOTED, _F_PROMOTED, _F_DIED)]
-        return self._events(ev_rows, cause)
+        rows = np.flatnonzero(kind)  # at most one event per track and frame (the kinds exclude each other)
+        return self._events(rows, kind[rows].astype(np.int8), cause)
 
-    def _events(self, ev_rows: list[np.ndarray], cause: np.ndarray) -> LifecycleEvents:
-        """Events with reasons; strings are built for event rows only."""
+    def _events_of(self, ev_rows: list[np.ndarray], cause: np.ndarray) -> LifecycleEvents:
+        """:meth:`_events` from the rows of each kind (CONFIRMED, DEMOTED, PROMOTED, DIED), ordered by row."""
         kinds_list = [CONFIRMED, DEMOTED, PROMOTED, DIED]
         rows = np.concatenate(ev_rows).astype(np.intp)
-        if rows.size == 0:
-            return LifecycleEvents.empty()
         kinds = np.concatenate([np.full(len(r), k, np.int8) for r, k in zip(ev_rows, kinds_list)])
         order = np.lexsort((kinds, rows))
-        rows, kinds = rows[order], kinds[order]
+        return self._events(rows[order], kinds[order], cause)
+
+    def _events(self, rows: np.ndarray, kinds: np.ndarray, cause: np.ndarray) -> LifecycleEvents:
+        """Events (rows ascending) with reasons; strings are built for event rows only, on first access."""
+        if rows.size == 0:
+            return LifecycleEvents.empty()
         s = self._s  # its arrays are replaced, never written, by later frames: safe to read later
 
         def reasons() -> tuple[str, ...]:
@@ -711,8 +711,8 @@ def _k_step(label, status, confirmed, hits, age, tsu, streak, score, last_det, h
             cum, status_o, confirmed_o, out_i, out_f, cause_o):  # pragma: no cover - compiled
     """One frame of :meth:`LifecycleManager.step` per track, the numpy step's formulas in the same order:
     counters, the DW ring column ``col`` (written in place), eq. 4 (windowed: ``sum_c hist rot / cum``;
-    unbounded exp: the recursion), the confidence decay and fusion, the transitions and their events
-    (``out_i[4]``: bits _F_*), the death cause."""
+    unbounded exp: the recursion), the confidence decay and fusion, the transitions and their event
+    (``out_i[4]``: the kind code, 0 for none), the death cause."""
     T = label.shape[0]
     W = hist.shape[1]
     for t in range(T):
@@ -784,14 +784,14 @@ def _k_step(label, status, confirmed, hits, age, tsu, streak, score, last_det, h
         status_o[t] = st
         conf_before = confirmed[t]
         confirmed_o[t] = conf_before or st == 1
-        fl = 0
-        if alive and st == 1 and not conf_before:
-            fl |= 1
-        if alive and old == 1 and st == 0:
-            fl |= 2
-        if alive and old == 0 and st == 1 and conf_before:
-            fl |= 4
+        ev = 0  # the event kind code (BORN = 0 never happens here): at most one, the conditions exclude each other
         if die:
-            fl |= 8
-        out_i[4, t] = fl
+            ev = 4  # DIED
+        elif alive and st == 1 and not conf_before:
+            ev = 1  # CONFIRMED
+        elif alive and old == 1 and st == 0:
+            ev = 2  # DEMOTED
+        elif alive and old == 0 and st == 1 and conf_before:
+            ev = 3  # PROMOTED
+        out_i[4, t] = ev
         cause_o[t] = 0 if low else (1 if aged else 2)
