@@ -543,7 +543,7 @@ def _kernel_tables() -> tuple:
     ti = (i64(rp).ravel(), i64(cols), i64(phi_off), i64(phi_pos), i64(plan.phi_pow), i64(turn_pos).ravel(),
           i64(om_pos).ravel(),
           i64(_mo._TURN_E[blk]), i64(_mo._TURN_PICK % 2), i64(_mo._TURN_DTP[blk]),
-          i64(q_off), i64(plan.q_row * n + plan.q_col), i64(plan.q_par), i64(plan.q_pow), i64(_mo._QOMEGA_IDX))
+          i64(q_off), i64(plan.q_par), i64(plan.q_pow))
     tf = (f8(plan.phi_coeff), turn_acc, f8(_mo._TURN_SIGN), f8(_mo._TURN_ACC[blk]), f8(plan.q_coeff),
           np.array([_mo.PHI_SERIES]))
     return ti, tf, f8(_mo._SERIES_RI).ravel()
@@ -553,7 +553,6 @@ _TABLES = _kernel_tables()
 _N_TURN = len(_mo._TURN_R)
 _N_OMEGA_ROWS = len(_mo._DOMEGA_ROWS)
 _Q_OMEGA = _mo._QI["q_omega"]
-_MEAS_IDX64 = MEAS_IDX.astype(np.int64)
 # the size block (w, l, h) and the other 11 components ("core"), on which the predict kernel works
 _SZ0, _SZ1 = _st.W, _st.H
 assert (_SZ0, _SZ1) == (3, 5)
@@ -715,7 +714,7 @@ def _k_predict(x, C, S, src, mu, PI, mask, dt, q, ti, tf, series, tc, xp, Co, So
     sizes are copied (not re-summed), the mixed size variances are ``S`` and the spread has no size
     part; F is the identity on the sizes, so ``So = S + q_size dt``."""
     (rp, col, phi_off, phi_pos, phi_pow, turn_pos, om_pos, turn_e, turn_im, turn_dtp,
-     q_off, q_flat, q_par, q_pow, qw_idx) = ti
+     q_off, q_par, q_pow) = ti
     (phi_coeff, turn_acc, turn_sign, turn_accf, q_coeff, phi_series) = tf
     (q_cflat, qw_core, mc, mz) = tc
     M = M_MODELS
