@@ -88,23 +88,11 @@ def scaling_frames(n: int, n_frames: int, seed: int = 0) -> list:
 # ----------------------------------------------------------------------------- timing
 
 
-class _CpuStageClock:
-    """``Tracker.step`` reads ``time.perf_counter`` for ``timings_ms``; inside this context it reads the
-    process CPU clock instead, so the stage split is not inflated by other jobs on a busy machine."""
-
-    def __enter__(self):
-        self._saved = time.perf_counter
-        time.perf_counter = time.process_time
-        return self
-
-    def __exit__(self, *exc):
-        time.perf_counter = self._saved
-
-
 def replay(frames: list, collect: bool = False, cpu_stages: bool = False) -> tuple[float, dict]:
     """One replay with a fresh tracker: process time of the ``step`` calls and per-frame statistics.
 
-    ``cpu_stages``: ``timings_ms`` measured in process CPU time (see :class:`_CpuStageClock`)."""
+    ``cpu_stages``: ``timings_ms`` measured in process CPU time (:class:`immmot.bench.speed.StageClock`)."""
+    from immmot.bench.speed import StageClock
     from immmot.tracker import Tracker
 
     tr = Tracker()
@@ -115,7 +103,7 @@ def replay(frames: list, collect: bool = False, cpu_stages: bool = False) -> tup
     for f in frames:
         t = clock()
         if cpu_stages:
-            with _CpuStageClock():
+            with StageClock(time.process_time):
                 rep = tr.step(f)
         else:
             rep = tr.step(f)
@@ -135,7 +123,7 @@ def replay(frames: list, collect: bool = False, cpu_stages: bool = False) -> tup
 
 def best_replay(frames: list, rounds: int) -> dict:
     """Best of ``rounds`` replays (frames/s, wall-clock ``timings_ms``), plus ``cpu_stage_ms``: the best
-    per-stage process times over ``rounds`` more replays with :class:`_CpuStageClock`."""
+    per-stage process times over ``rounds`` more replays with ``StageClock(time.process_time)``."""
     replay(frames[: min(len(frames), 10)])  # warm-up (imports, caches, any JIT)
     best = None
     for _ in range(rounds):

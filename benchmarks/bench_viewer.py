@@ -59,13 +59,10 @@ WORLD_CFG = ROOT / "configs" / "synth_demo.yaml"
 
 
 def rss_mb() -> float:
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
+    """This process's resident set (``VmRSS``); the peak ``ru_maxrss`` where /proc is missing."""
+    mb = _status_mb("self")
+    if mb == mb:
+        return mb
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

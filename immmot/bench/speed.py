@@ -225,13 +225,17 @@ def no_velocity_config(cfg):
 # ----------------------------------------------------------------------------- timing
 
 
-class _ThreadStageClock:
-    """During a measured replay the tracker's ``time.perf_counter`` reads this thread's CPU clock, so the
-    stage split counts neither other jobs on the machine nor the recording's writer threads."""
+class StageClock:
+    """Inside this context the tracker's ``time.perf_counter`` (the clock of ``timings_ms``) reads ``clock``
+    instead: ``time.thread_time`` (the default) counts neither other jobs on the machine nor the recording's
+    writer threads, ``time.process_time`` not the other jobs."""
+
+    def __init__(self, clock: Callable[[], float] = time.thread_time) -> None:
+        self._clock = clock
 
     def __enter__(self):
         self._saved = time.perf_counter
-        time.perf_counter = time.thread_time
+        time.perf_counter = self._clock
         return self
 
     def __exit__(self, *exc):
@@ -255,7 +259,7 @@ def replay(frames: list, cfg=None, *, backend_factory: Callable | None = None, s
     live = dets = kept = 0
     try:
         sink = sink_factory() if sink_factory else None
-        with _ThreadStageClock():
+        with StageClock():
             c0, m0, w0 = time.process_time(), time.thread_time(), time.monotonic()
             for f in frames:
                 rep = tr.step(f)
@@ -790,7 +794,7 @@ def _workers(res: dict, world: Path, scenes: list[str], S: dict, echo: Callable)
     res["scaling_workers"] = rows
 
 
-__all__ = ["run_speed", "replay", "scaling_frames", "world_frames", "centerpoint_frames", "check_out", "MARKER"]
+__all__ = ["run_speed", "replay", "StageClock", "scaling_frames", "world_frames", "centerpoint_frames", "check_out", "MARKER"]
 
 
 if __name__ == "__main__":  # pragma: no cover
