@@ -426,17 +426,30 @@ def test_sigint_while_a_batch_is_being_sent_is_held_until_it_is_complete(world, 
     assert sum(t.startswith("track ") for t in texts) == sum(len(r.events) for r in keep.reports)
 
 
-CHILD = textwrap.dedent("""
+CHILD_PROLOGUE = textwrap.dedent("""
     import signal
     # a terminal's process: Ctrl-C raises KeyboardInterrupt, whatever the test runner's disposition
     # (a shell's background jobs start with SIGINT ignored, and the child would inherit that)
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    import os, sys, time
+    import dataclasses, os, sys, time
     os.environ["CI"] = "1"
     from immmot.config import load_tracker_config
     from immmot.data.nuscenes_reader import iter_frames
     from immmot.data.results_io import load_detections
     from immmot.run import run_tracker
+
+
+    class Progress:  # a sink that prints every frame the tracker hands out (the parent waits for the lines)
+        n = 0
+        def on_frame(self, r):
+            self.n += 1
+            print("logged", self.n, flush=True)
+        def close(self):
+            pass
+""")
+"""The start of the SIGINT tests' child scripts (here and in test_viewer_process.py)."""
+
+CHILD = CHILD_PROLOGUE + textwrap.dedent("""
     from viewer.logger import RerunSink
 
     root, out, cfg = sys.argv[1], sys.argv[2], sys.argv[3]
@@ -446,14 +459,6 @@ CHILD = textwrap.dedent("""
         for f in iter_frames(root, "v1.0-synth", "synth_val", dets, load_points=True):
             time.sleep(0.02)
             yield f
-
-    class Progress:
-        n = 0
-        def on_frame(self, r):
-            self.n += 1
-            print("logged", self.n, flush=True)
-        def close(self):
-            pass
 
     sink = RerunSink(out)
     try:

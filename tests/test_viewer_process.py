@@ -22,7 +22,7 @@ os.environ["CI"] = "1"  # Rerun analytics off, before rerun is imported
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from test_viewer import (  # noqa: E402  (helpers and the one-scene world of the in-process tests)
-    ROOT, TRACKER_CFG, Keep, _entities, _rows, _three_scenes, _verify, world)
+    CHILD_PROLOGUE, ROOT, TRACKER_CFG, Keep, _entities, _rows, _three_scenes, _verify, world)
 
 from immmot.config import load_tracker_config  # noqa: E402
 from immmot.errors import InputError  # noqa: E402
@@ -159,17 +159,7 @@ def test_a_killed_writer_gives_a_clear_error_not_a_hang(reports, tmp_path, when)
     assert not [p for p in multiprocessing.active_children() if p.name == "immmot-rrd-writer"]
 
 
-CHILD = textwrap.dedent("""
-    import signal
-    # a terminal's process: Ctrl-C raises KeyboardInterrupt, whatever the test runner's disposition
-    # (a shell's background jobs start with SIGINT ignored, and the child would inherit that)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    import dataclasses, os, sys, time
-    os.environ["CI"] = "1"
-    from immmot.config import load_tracker_config
-    from immmot.data.nuscenes_reader import iter_frames
-    from immmot.data.results_io import load_detections
-    from immmot.run import run_tracker
+CHILD = CHILD_PROLOGUE + textwrap.dedent("""
     from viewer.process_sink import RecordingProcess
 
     def main():
@@ -183,14 +173,6 @@ CHILD = textwrap.dedent("""
             for f in frames:
                 time.sleep(0.03)
                 yield f
-
-        class Progress:
-            n = 0
-            def on_frame(self, r):
-                self.n += 1
-                print("logged", self.n, flush=True)
-            def close(self):
-                pass
 
         sink = RecordingProcess(out, per_scene=per_scene)
         try:
