@@ -83,8 +83,7 @@ class _Params:
     mask: np.ndarray  # (C, M)
     log_floor: np.ndarray  # (C,)
     q: np.ndarray  # (C, NQ)
-    R: np.ndarray  # (C, 9, 9)
-    R_diag: np.ndarray  # (C, 9) the diagonals of R (R is diagonal)
+    R_diag: np.ndarray  # (C, 9) the diagonal of each class's R (R is diagonal; +inf: not measured)
     P0: np.ndarray  # (C, 14)
 
 
@@ -94,7 +93,6 @@ def _params(cfg: TrackerConfig) -> _Params:
     return _Params(
         PI=imm.markov, mu0=imm.initial, mask=imm.mask, log_floor=imm.log_mu_floor,
         q=noise_table([c.noise for c in cm]),
-        R=np.stack([c.measurement.R() for c in cm]),
         R_diag=np.stack([np.diagonal(c.measurement.R()) for c in cm]),
         P0=np.stack([initial_covariance_diag(c.noise, c.measurement) for c in cm]),
     )
@@ -109,7 +107,7 @@ class Tracker:
         filterpy IMM per track, for the speed benchmark) with ``bind(params)``, ``reset()``,
         ``predict_step`` / ``update_step`` (the signatures and in-place contracts of
         :func:`immmot.imm.predict_compact` / :func:`immmot.imm.update_compact`, covariances as
-        :class:`immmot.imm.CompactCov`) and ``commit(keep, bx, bC, bmu, label_all)`` (births appended,
+        :class:`immmot.imm.CompactCov`, R as its diagonals) and ``commit(keep, bx, bC, bmu, label_all)`` (births appended,
         then rows ``keep``)."""
         self.cfg = cfg or TrackerConfig()
         self._p = _params(self.cfg)
@@ -206,8 +204,8 @@ class Tracker:
         if T:
             z = measurements(kdet.take(cols))
             update = update_compact if self._imm is None else self._imm.update_step
-            R = p.R[lab[rows]] if self._imm is not None else p.R_diag[lab[rows]]  # (K, 9) diagonals: update_compact
-            x, _, mu, ll = update(xp, Cp, c_bar, z, R, rows, p.log_floor[lab], p.mask[lab], inplace=True)
+            x, _, mu, ll = update(xp, Cp, c_bar, z, p.R_diag[lab[rows]], rows, p.log_floor[lab], p.mask[lab],
+                                  inplace=True)
         else:
             x, mu, ll = xp, c_bar, np.zeros((0, len(MODEL_NAMES)))
         loglik = np.full((T, len(MODEL_NAMES)), np.nan)

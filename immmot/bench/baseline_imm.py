@@ -107,7 +107,7 @@ class PerTrackIMM:
     # ---------------------------------------------------------------- Tracker hooks
 
     def bind(self, params) -> None:
-        if not np.all(np.isfinite(params.R)):
+        if not np.all(np.isfinite(params.R_diag)):
             raise ValueError("the per-track filterpy baseline needs every measured component finite in R "
                              "(a class with measurement.velocity: false has R_vv = +inf)")
         self._p = params
@@ -172,7 +172,8 @@ class PerTrackIMM:
         return xp, CompactCov(out.core[:T], out.size[:T]), c_bar
 
     def update_step(self, xp, Cp, c_bar, z, R, rows, log_mu_floor, mask=None, *, inplace=False):
-        """Matched tracks: ``imm.update(z)``; unmatched: ``mu = c_bar``; the floor; results into ``xp, Cp``."""
+        """Matched tracks: ``imm.update(z)``; unmatched: ``mu = c_bar``; the floor; results into ``xp, Cp``.
+        ``R (K, 9)``: the diagonals of the measurement covariances, as :func:`immmot.imm.update_compact` takes them."""
         T = len(self.banks)
         x = xp if inplace else xp.copy()
         P = unpack_cov(Cp)
@@ -189,7 +190,7 @@ class PerTrackIMM:
             zk[MEAS_THETA] = ref + wrap(zk[MEAS_THETA] - ref)
             for f in bank.filters:  # headings within pi of ref too: the innovation filterpy forms is then wrapped
                 f.x[THETA] = ref + wrap(f.x[THETA] - ref)
-                f.R = R[k]
+                f.R = np.diag(R[k])  # R as its diagonals (K, 9), as update_compact takes it
             if bank.imm is not None:
                 bank.imm.update(zk)
                 mu[r, bank.slots] = bank.imm.mu
@@ -222,7 +223,7 @@ class PerTrackIMM:
             for j in slots:
                 f = self._EKF(j, p.q[label]) if j in _TURNING else self._KF(dim_x=STATE_DIM, dim_z=MEAS_DIM)
                 f.H = _H.copy()
-                f.R = p.R[label].copy()
+                f.R = np.diag(p.R_diag[label])
                 f.x = bx[b, j].copy()
                 f.P = bP[b, j].copy()
                 filters.append(f)
