@@ -53,6 +53,8 @@ RrdOpt = Annotated[Optional[Path], typer.Option("--rrd", help="Write a Rerun rec
 ConnectOpt = Annotated[Optional[str], typer.Option(
     "--connect", help="Stream live to a running Rerun viewer (e.g. rerun+http://127.0.0.1:9876/proxy).")]
 NoPointsOpt = Annotated[bool, typer.Option("--no-points", help="Leave the LiDAR points out of the recording.")]
+PointsOpt = Annotated[str, typer.Option(
+    "--points", help="LiDAR points in the recording: voxel (decimated for display), full (every point) or none.")]
 PerSceneOpt = Annotated[bool, typer.Option(
     "--rrd-per-scene", help="--rrd names a folder: one recording per scene (flat memory on long runs).")]
 NoGhostsOpt = Annotated[bool, typer.Option("--no-ghosts", help="Leave the per-model prediction boxes out.")]
@@ -183,6 +185,7 @@ def track(
     rrd: RrdOpt = None,
     connect: ConnectOpt = None,
     no_points: NoPointsOpt = False,
+    points: PointsOpt = "voxel",
     no_ghosts: NoGhostsOpt = False,
     rrd_per_scene: PerSceneOpt = False,
     sweeps: Annotated[int, typer.Option(help="nuScenes: accumulate N non-key sweeps into each point cloud.")] = 0,
@@ -216,7 +219,8 @@ def track(
         from immmot.data.av2_source import track_av2
 
         track_av2(av2_log, out, detections=detections, simulate=simulate_detections, config=config,
-                  overrides=overrides, rrd=rrd, connect=connect, points=not no_points, ghosts=not no_ghosts,
+                  overrides=overrides, rrd=rrd, connect=connect, points="none" if no_points else points,
+                  ghosts=not no_ghosts,
                   evaluate=evaluate_, seed=seed, force=force, echo=typer.echo)
         return
     if kitti_detections is not None:
@@ -231,8 +235,8 @@ def track(
     if detections is None:
         raise InputError("--detections is required with --dataroot")
     config = config or TRACKER_CONFIG
-    sink = make_sink(rrd, connect=connect, points=not no_points, ghosts=not no_ghosts, force=force,
-                     per_scene=rrd_per_scene)
+    sink = make_sink(rrd, connect=connect, points="none" if no_points else points, ghosts=not no_ghosts,
+                     force=force, per_scene=rrd_per_scene)
     stats, _ = track_nuscenes(dataroot, version, split, detections, config, overrides, out, force=force,
                               sinks=[sink] if sink else [], load_points=needs_points(sink), sweeps=sweeps)
     typer.echo(f"wrote {out}")
@@ -280,7 +284,7 @@ def demo(
     from viewer.cli_support import make_sink, needs_points, recording_summary
 
     results = out / "results.json"
-    sink = make_sink(rrd, points=not no_points, force=True, recording_name="demo")
+    sink = make_sink(rrd, points="none" if no_points else "voxel", force=True, recording_name="demo")
     stats, _ = track_nuscenes(g.root, wcfg.version, VAL_SPLIT, g.detections_path, config, [], results, force=True,
                               sinks=[sink], load_points=needs_points(sink))
     typer.echo("    " + _report_speed(stats))

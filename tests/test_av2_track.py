@@ -111,7 +111,7 @@ def test_small_log_with_detections_file_end_to_end(tmp_path) -> None:
     root = write_small_log(tmp_path / "log-x", n=12, sweep_frames=(3, 4))
     det = _detections_file(tmp_path / "det.json", root)
     out, rrd = tmp_path / "o" / "results.json", tmp_path / "rec" / "small.rrd"
-    r = _run("--av2-log", root, "--detections", det, "--out", out, "--rrd", rrd, "--eval")
+    r = _run("--av2-log", root, "--detections", det, "--out", out, "--rrd", rrd, "--points", "full", "--eval")
     assert r.exit_code == 0, r.output
     res = json.loads(out.read_text())
     assert list(res["results"]) == [str(T0 + i * DT) for i in range(12)]
@@ -134,7 +134,8 @@ def test_small_log_with_detections_file_end_to_end(tmp_path) -> None:
 @needs_log
 def test_shipped_log_simulated_end_to_end_without_eval(tmp_path) -> None:
     out, rrd = tmp_path / "results.json", tmp_path / "av2.rrd"
-    r = _run("--av2-log", shipped_log(), "--simulate-detections", "--seed", "1", "--out", out, "--rrd", rrd)
+    r = _run("--av2-log", shipped_log(), "--simulate-detections", "--seed", "1", "--out", out, "--rrd", rrd,
+             "--points", "full")  # every point of both lidars in the recording
     assert r.exit_code == 0, r.output
     res = json.loads(out.read_text())["results"]
     assert list(res) == read_log(shipped_log()).tokens

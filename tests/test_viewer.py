@@ -150,26 +150,75 @@ def test_documented_entity_paths_exist(recorded):
     assert abs(seconds - reports[3].frame.timestamp) < 1e-3
 
 
-def test_track_boxes_per_frame_equal_the_live_tracks(recorded):
+def _established(reports) -> list[set[int]]:
+    """Per frame: the tracks confirmed or promoted, or matched to 2 detections, by the end of that frame."""
+    hits: dict[int, int] = {}
+    est: set[int] = set()
+    out = []
+    for r in reports:
+        if r.frame.index == 0:
+            hits, est = {}, set()
+        for t in r.track_id[r.track_time_since_update == 0].tolist():
+            hits[t] = hits.get(t, 0) + 1
+        est |= {t for t, h in hits.items() if h >= 2}
+        est |= {t for t, k in zip(r.events.track_id.tolist(), r.events.kind) if k in ("confirmed", "promoted")}
+        out.append(set(est))
+    return out
+
+
+def test_track_boxes_per_frame_equal_the_reported_and_unreported_tracks(recorded):
     path, reports, _ = recorded
     centers = _rows(path, "/world/tracks", "Boxes3D:centers")
     labels = _rows(path, "/world/tracks", "Boxes3D:labels")
+    un_labels = _rows(path, "/" + E.TRACKS_UNREPORTED, "Boxes3D:labels")
+    est = _established(reports)
     assert sorted(centers) == list(range(len(reports)))
     for k, r in enumerate(reports):
-        assert len(centers[k]) == r.n_live, k
-        np.testing.assert_allclose(np.array(centers[k], dtype=np.float64).reshape(-1, 3), r.track_box[:, :3],
+        out = np.asarray(r.track_output, bool)
+        assert len(centers[k]) == int(out.sum()), k
+        np.testing.assert_allclose(np.array(centers[k], dtype=np.float64).reshape(-1, 3), r.track_box[out, :3],
                                    atol=1e-4)
-        assert [int(s.split()[0]) for s in labels[k]] == r.track_id.tolist()
-    # detections split by preprocessing outcome, fused predictions and ghosts per frame
+        assert [int(s) for s in labels[k]] == r.track_id[out].tolist()  # the label is the id
+        unrep = [t for t in r.track_id[~out].tolist() if t in est[k]]
+        assert [int(s) for s in un_labels.get(k, [])] == unrep
+    # detections split by preprocessing outcome, fused predictions of established tracks per frame
     kept = _rows(path, "/world/detections/kept", "Boxes3D:centers")
     filt = _rows(path, "/world/detections/filtered", "Boxes3D:labels")
     fused = _rows(path, "/world/predictions/fused", "Boxes3D:centers")
     for k, r in enumerate(reports):
         assert len(kept[k]) == int(np.count_nonzero(r.det_reason == 0))
         assert len(filt[k]) == int(np.count_nonzero(r.det_reason == 1))
-        assert len(fused[k]) == len(r.pred_id)
-    lidar = _rows(path, "/world/lidar", "Points3D:positions")
-    assert len(lidar[5]) == len(reports[5].frame.points)
+        before = est[k - 1] if k > 0 and r.frame.index > 0 else set()
+        assert len(fused[k]) == sum(t in before for t in r.pred_id.tolist())
+
+
+def test_lidar_is_one_point_per_occupied_voxel_of_each_band(recorded):
+    """Display points: a subset of the sweep holding exactly one point of every occupied voxel of the
+    object band (fine grid), of the points above it and of the ground (coarse grids)."""
+    from viewer import logger as L
+
+    path, reports, _ = recorded
+    above = _rows(path, "/world/lidar", "Points3D:positions")
+    ground = _rows(path, "/" + E.LIDAR_GROUND, "Points3D:positions")
+    for k in (0, 5, 17):
+        r = reports[k]
+        xyz = np.asarray(r.frame.points[:, :3], np.float32)
+        h = xyz[:, 2] - np.float32(r.frame.ego_pose[2, 3])
+        low, high = h < L.GROUND_BAND_M, h >= L.OBJECT_TOP_M
+        a = np.array(above[k], np.float32).reshape(-1, 3)
+        g = np.array(ground[k], np.float32).reshape(-1, 3)
+
+        def n_voxels(p: np.ndarray, size: float) -> int:
+            return len({tuple(v) for v in np.floor(p.astype(np.float64) / size).astype(np.int64).tolist()})
+
+        expect_above = n_voxels(xyz[~low & ~high], L.VOXEL_BAND_M) + n_voxels(xyz[high], L.VOXEL_HIGH_M)
+        assert len(a) == expect_above and len(g) == n_voxels(xyz[low], L.VOXEL_GROUND_M)
+        assert len(a) + len(g) < len(xyz) / 3  # the point of decimating
+        src = {tuple(p) for p in xyz.tolist()}
+        assert all(tuple(p) in src for p in a.tolist()) and all(tuple(p) in src for p in g.tolist())
+    # no per-point colour array: the colour is one static value per entity
+    assert not any("Points3D:colors" in c.to_record_batch().schema.names
+                   for e in ("/world/lidar", "/" + E.LIDAR_GROUND) for c in _chunks(path, e))
 
 
 def _series(path: Path, entity: str) -> dict[int, list[float]]:
@@ -237,16 +286,29 @@ def test_dw_series_equal_the_trackers_dw_scores(recorded):
     assert checked >= 2
 
 
+def _texts(path: Path, entity: str) -> list[tuple[int, str, str]]:
+    out = []
+    for c in _chunks(path, entity):
+        b = c.to_record_batch()
+        out += [(f, t[0], lv[0]) for f, t, lv in zip(b.column(E.TIMELINE_FRAME).to_pylist(),
+                                                     b.column("TextLog:text").to_pylist(),
+                                                     b.column("TextLog:level").to_pylist())]
+    return out
+
+
 def test_events_stats_and_focus(recorded):
     path, reports, _ = recorded
-    texts = []
-    for c in _chunks(path, "/events"):
-        texts += [t[0] for t in c.to_record_batch().column("TextLog:text").to_pylist()]
+    events, routine = _texts(path, "/events"), _texts(path, "/" + E.ROUTINE)
     n_events = sum(len(r.events) for r in reports)
-    assert sum(t.startswith("track ") for t in texts) == n_events
-    died = [t for t in texts if " died: " in t]
+    assert sum(t.startswith("track ") for _, t, _ in events + routine) == n_events  # every event, once
+    assert all(lv == "DEBUG" for _, _, lv in routine) and all(lv != "DEBUG" for _, _, lv in events)
+    n_born = sum(k == "born" for r in reports for k in r.events.kind)
+    assert sum(" born " in t for _, t, _ in routine) == n_born and not any(" born " in t for _, t, _ in events)
+    died = [t for _, t, _ in events + routine if " died: " in t]
     assert died and all(("DW" in t) or ("frames unmatched" in t) or ("tentative" in t) for t in died)
-    assert any(t.startswith("scene ") for t in texts)
+    assert all(int(t.split("hits)")[0].split(", ")[-1]) >= 3 for _, t, _ in events if " died: " in t)
+    assert [f for f, t, _ in events if t.startswith("scene ")] == [0]
+    assert [f for f, _, _ in _texts(path, "/" + E.SCENE_START)] == [0]
     det = _series(path, E.STATS_DETECTIONS)
     tracks = _series(path, E.STATS_TRACKS)
     for k, r in enumerate(reports):
@@ -271,9 +333,9 @@ def test_blueprint_is_in_the_file(recorded):
             origin = b.column("ViewBlueprint:space_origin").to_pylist()[-1]
             views.setdefault(str(cls[0] if isinstance(cls, list) else cls), []).append(
                 str(origin[0] if isinstance(origin, list) else origin).lstrip("/"))
-    assert E.WORLD in views.get("3D", [])
+    assert E.EGO in views.get("3D", [])  # the chase camera's frame
     assert E.focus("switching", "imm") in views.get("TimeSeries", [])
-    assert E.EVENTS in views.get("TextLog", [])
+    assert E.EVENTS in views.get("TextLog", []) and E.ERRORS in views.get("TextLog", [])
     assert set(E.STATS_ENTITIES) <= set(views.get("TimeSeries", []))
 
 
@@ -284,7 +346,8 @@ def test_flags_leave_out_points_and_ghosts(recorded, tmp_path):
         for r in reports[:12]:
             sink.on_frame(r)
     present = _entities(path)
-    assert "/world/lidar" not in present and not any(p.startswith("/world/predictions/C") for p in present)
+    assert not any(p.startswith("/world/lidar") for p in present)
+    assert not any(p.startswith("/world/predictions/C") for p in present)
     assert "/world/tracks" in present and "/world/predictions/fused" in present
     assert path.stat().st_size < recorded[0].stat().st_size / 4
 
@@ -341,6 +404,7 @@ def test_frames_without_detections_points_or_ground_truth(tmp_path):
     boxes = _rows(path, "/world/tracks", "Boxes3D:centers")
     assert sorted(boxes) == list(range(6)) and len(boxes[0]) == 1
     assert _rows(path, "/world/lidar", "Points3D:positions")[0] == []  # points missing: an empty cloud
+    assert _rows(path, "/" + E.LIDAR_GROUND, "Points3D:positions")[0] == []
     assert _rows(path, "/world/gt", "Boxes3D:centers")[4] == []
 
 
@@ -387,7 +451,7 @@ def test_keyboard_interrupt_mid_scene_leaves_every_logged_frame(world, tmp_path)
     assert _verify(path).returncode == 0
     centers = _rows(path, "/world/tracks", "Boxes3D:centers")
     assert sorted(centers) == list(range(stop))
-    assert [len(centers[k]) for k in range(stop)] == [r.n_live for r in keep.reports]
+    assert [len(centers[k]) for k in range(stop)] == [int(r.track_output.sum()) for r in keep.reports]
     tid = _long_tracks(keep.reports, 1)[0]
     assert len(_series(path, E.track_imm(tid))) == len(_track_history(keep.reports, tid))
 
@@ -419,9 +483,7 @@ def test_sigint_while_a_batch_is_being_sent_is_held_until_it_is_complete(world, 
     assert calls["at"] == n == 20  # raised right after the frame whose batch it interrupted
     assert _verify(path).returncode == 0
     assert sorted(_rows(path, "/world/tracks", "Boxes3D:centers")) == list(range(n))
-    texts = []
-    for c in _chunks(path, "/events"):
-        texts += [t[0] for t in c.to_record_batch().column("TextLog:text").to_pylist()]
+    texts = [t for _, t, _ in _texts(path, "/events") + _texts(path, "/" + E.ROUTINE)]
     assert len(keep.reports) == n  # every event of the 20 frames, exactly once: nothing sent twice
     assert sum(t.startswith("track ") for t in texts) == sum(len(r.events) for r in keep.reports)
 
@@ -652,7 +714,7 @@ def test_per_scene_writes_one_verified_recording_per_scene(world, tmp_path):
         assert sorted(_rows(f, "/world/tracks", "Boxes3D:centers")) == list(range(12 * k, 12 * k + 12))
         centers = _rows(f, "/world/tracks", "Boxes3D:centers")
         for j in range(12 * k, 12 * k + 12):
-            assert len(centers[j]) == keep.reports[j].n_live
+            assert len(centers[j]) == int(keep.reports[j].track_output.sum())
         assert "/" + E.WORLD in _entities(f)
         doc = _chunks(f, "/" + E.SCENES, static=True)[-1].to_record_batch().column("TextDocument:text").to_pylist()
         assert f"| {names[k]} | {12 * k} - {12 * k + 11} | 12 |" in doc[-1][0]
@@ -718,3 +780,119 @@ def test_per_scene_repeated_scene_name_gets_its_own_file(world, tmp_path):
     run_tracker(run, load_tracker_config(TRACKER_CFG), [sink])
     assert [f.name for f in sink.files] == ["a.rrd", "b.rrd", "a-2.rrd"]
     assert sorted(_rows(sink.files[2], "/world/tracks", "Boxes3D:centers")) == list(range(12, 18))
+
+
+# ----------------------------------------------------------------------------- errors first, stories, focus
+
+
+def _error_rows(path: Path) -> list[dict]:
+    rows = []
+    for c in _chunks(path, "/" + E.ERRORS):
+        b = c.to_record_batch()
+        cols = {k: b.column(k).to_pylist() for k in (*E.ERROR_FIELDS, E.TIMELINE_FRAME, "TextLog:level")}
+        for i in range(b.num_rows):
+            rows.append({k: (v[i][0] if isinstance(v[i], list) else v[i]) for k, v in cols.items()})
+    return rows
+
+
+def test_error_index_equals_an_independent_replay_of_the_matching(recorded):
+    """Id switches and FN runs recomputed from the reports with a fresh matcher; FP rows and deaths checked
+    against the reports; levels: ERROR for id switches, WARN for the rest."""
+    path, reports, _ = recorded
+    rows = _error_rows(path)
+    by_kind = {k: [r for r in rows if r["kind"] == k] for k in E.ERROR_KINDS}
+    assert set(r["kind"] for r in rows) <= set(E.ERROR_KINDS) and by_kind["fn"]
+    m = GTMatcher(2.0)
+    idsw, fn_frames, matched_ever, reported_unmatched = [], {}, set(), set()
+    for k, r in enumerate(reports):
+        out = np.flatnonzero(r.track_output)
+        gm = m.match(r.frame.gt, r.track_box[out], r.track_label[out], r.track_id[out])
+        for j in gm.id_switches.tolist():
+            idsw.append((k, int(gm.gt_track[j]), int(gm.gt_prev_track[j])))
+        for j, st in enumerate(gm.gt_status.tolist()):
+            fn_frames.setdefault(r.frame.gt.instance[gm.gt_rows[j]], []).append((k, st == GT_FN))
+        matched_ever |= set(r.track_id[out[gm.track_gt >= 0]].tolist())
+        reported_unmatched |= {(k, t) for t in r.track_id[out[gm.fp_rows]].tolist()}
+    assert sorted((r["frame"], r["track"], r["other_track"]) for r in by_kind["idsw"]) == sorted(idsw)
+    fn_runs = []
+    for inst, obs in fn_frames.items():
+        fr = [f for f, _ in obs]
+        miss = np.array([x for _, x in obs])
+        d = np.diff(np.r_[0, miss.astype(int), 0])
+        fn_runs += [(fr[a], fr[b - 1], inst) for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1))]
+    assert sorted((r["frame"], r["last_frame"], r["gt"]) for r in by_kind["fn"]) == sorted(fn_runs)
+    for r in by_kind["fp"]:
+        assert all((f, r["track"]) in reported_unmatched for f in range(r["frame"], r["last_frame"] + 1))
+    died = {t: k for k, r in enumerate(reports) for t in r.died_id.tolist()}
+    assert sorted(r["track"] for r in by_kind["death"]) == sorted(t for t in died if t in matched_ever)
+    assert all(r["frame"] == died[r["track"]] for r in by_kind["death"])
+    assert all(r["TextLog:level"] == ("ERROR" if r["kind"] == "idsw" else "WARN") for r in rows)
+    assert all(np.isfinite(r["x"]) and np.isfinite(r["y"]) for r in rows)
+
+
+def test_every_plotted_track_has_a_story_that_follows_its_reports(recorded):
+    path, reports, _ = recorded
+    tid = _long_tracks(reports, 1)[0]
+    (chunk,) = _chunks(path, "/" + E.track_story(tid), static=True)
+    story = chunk.to_record_batch().column("TextDocument:text").to_pylist()[0][0]
+    hist = _track_history(reports, tid)
+    first, last = min(hist), max(hist)
+    assert story.startswith(f"# Track {tid} (")
+    assert f"**Born** at frame {first}" in story
+    n_rep = sum(bool(r.track_output[row]) for row, r in hist.values())
+    assert f"**Reported** in {n_rep} frames" in story
+    hits = sum(int(r.track_time_since_update[row] == 0) for row, r in hist.values())
+    assert f"({last - first + 1} frames): matched in {hits} " in story
+    died = [k for k, r in enumerate(reports) if tid in r.died_id.tolist()]
+    assert (f"**Died** at frame {died[0]}" in story) if died else ("at the end of the scene" in story)
+    plotted = {E.track_id_of(p) for p in _entities(path) if p.startswith("/tracks/")}
+    assert plotted == {E.track_id_of(p) for p in _entities(path) if p.endswith("/story")}
+    assert all(p.split("/")[2].isdigit() and len(p.split("/")[2]) == E.TRACK_ID_DIGITS
+               for p in _entities(path) if p.startswith("/tracks/"))
+
+
+def test_focus_series_start_each_scene_with_a_break(world, tmp_path):
+    """Two scenes: every focus series has a NaN row at each scene's first frame, so no line joins two scenes."""
+    import dataclasses
+
+    _, _, _, frames = world
+    two = [dataclasses.replace(f, points=None) if k < 20 else
+           dataclasses.replace(f, scene="second", index=k - 20, points=None) for k, f in enumerate(frames[:40])]
+    path = tmp_path / "two.rrd"
+    run_tracker(two, load_tracker_config(TRACKER_CFG), [RerunSink(path)])
+    for kind in E.FOCUS_KINDS:
+        got = [(f, v) for c in _chunks(path, "/" + E.focus(kind, "imm")) for f, v in
+               zip(c.to_record_batch().column(E.TIMELINE_FRAME).to_pylist(),
+                   c.to_record_batch().column("Scalars:scalars").to_pylist())]
+        breaks = sorted(f for f, v in got if np.isnan(v).all())
+        assert breaks == [0, 20], kind
+        assert all(not np.isnan(v).any() for f, v in got if (f, v) not in [(b, v) for b in breaks])
+
+
+def test_blueprint_hides_the_noise_and_plays_at_the_source_rate(tmp_path):
+    from viewer.blueprint import HIDDEN_BY_DEFAULT
+    from viewer.cli_support import make_sink
+
+    path = tmp_path / "ten.rrd"
+    make_sink(path, frame_rate=10.0).close()
+    reader = RrdReader(path)
+    (bp,) = reader.blueprints()
+    hidden, fps = set(), []
+    for c in RrdReader(path).stream(store=bp):
+        b = c.to_record_batch()
+        names = b.schema.names
+        if "EntityBehavior:visible" in names and not np.ravel(b.column("EntityBehavior:visible").to_pylist()[-1])[0]:
+            hidden.add(c.entity_path.split("/overrides/", 1)[1].rsplit("/visualizers", 1)[0])
+        fps += [float(np.ravel(v)[0]) for n in names if n == "TimePanelBlueprint:fps" for v in b.column(n).to_pylist()]
+    assert hidden == set(HIDDEN_BY_DEFAULT)
+    assert fps == [10.0]
+
+
+def test_viewer_readme_documents_every_entity():
+    text = (ROOT / "viewer" / "README.md").read_text()
+    paths = [*E.world_entities(points="voxel"), *E.STATS_ENTITIES, E.EVENTS, E.ROUTINE, E.ERRORS, E.SCENE_START,
+             E.SCENES, E.FOCUS_ABOUT, E.EGO_BODY]
+    text += "".join(f"\n    {E.pred_model(m)} " for m in E.MODEL_NAMES if f"{E.PREDICTIONS}/{{CV,CA,CTRV,CTRA}}" in text)
+    missing = [p for p in paths if f"\n    {p} " not in text]
+    assert not missing, missing
+    assert all(f in text for f in E.ERROR_FIELDS)

@@ -69,7 +69,7 @@ def test_per_scene_writer_processes_write_what_the_in_process_sink_writes(report
         assert _entities(mine) == _entities(theirs)
         counts = _counts(mine)
         assert sorted(counts) == list(range(12 * k, 12 * k + 12))  # exactly its scene's frames
-        assert counts == _counts(theirs) == {j: reports[j].n_live for j in range(12 * k, 12 * k + 12)}
+        assert counts == _counts(theirs) == {j: int(reports[j].track_output.sum()) for j in range(12 * k, 12 * k + 12)}
     # one process per scene, each gone by now
     assert len({s["pid"] for s in sink.writer_stats}) == 3
     assert all(s["frames"] == 12 for s in sink.writer_stats)
@@ -87,9 +87,9 @@ def test_one_file_in_a_writer_process_and_the_cli_wiring(world, tmp_path):
     assert sink.files == [tmp_path / "out.rrd"] and sink.frames_logged == 25
     assert _verify(sink.path).returncode == 0
     assert _entities(sink.path) == _entities(ref.path)
-    assert _counts(sink.path) == _counts(ref.path) == {k: r.n_live for k, r in enumerate(keep.reports)}
+    assert _counts(sink.path) == _counts(ref.path) == {k: int(r.track_output.sum()) for k, r in enumerate(keep.reports)}
     lidar = _rows(sink.path, "/world/lidar", "Points3D:positions")
-    assert len(lidar[5]) == len(frames[5].points)
+    assert 0 < len(lidar[5]) == len(_rows(ref.path, "/world/lidar", "Points3D:positions")[5])
     # the CLI: --rrd-per-scene through writer processes, one file in-process by default
     scenes = make_sink(tmp_path / "scenes", per_scene=True)
     assert isinstance(scenes, RecordingProcess) and scenes.per_scene

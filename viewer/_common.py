@@ -14,6 +14,20 @@ from pathlib import Path
 
 from immmot.errors import InputError
 
+KEY_FRAME_HZ = 2.0  # nuScenes key frames: the default playback rate (KITTI and Argoverse 2 pass 10)
+POINT_MODES = ("voxel", "full", "none")
+
+
+def point_mode(points: bool | str | None) -> str:
+    """``True`` / ``"voxel"``: decimated for display; ``"full"``: every point; ``False`` / ``"none"``: none."""
+    if points is True:
+        return "voxel"
+    if points is False or points is None:
+        return "none"
+    if points not in POINT_MODES:
+        raise InputError(f"--points {points}: expected one of {', '.join(POINT_MODES)}")
+    return str(points)
+
 
 def safe_name(name: str) -> str:
     """A file name for a scene name: letters, digits, '.', '_' and '-' kept, the rest '_'."""

@@ -2,21 +2,23 @@
 
 ::
 
-    +-------------------------------+----------------------------------+
-    |                               | focus tabs: "model switching" /  |
-    |   3D world (global frame,     |  "died": IMM model probabilities |
-    |   the camera follows the ego) |  + DW score & detection scores   |
-    |                               +----------------------------------+
-    +-------------------------------+ global tabs: detections, tracks, |
-    |   events (text log)           |  timing ms, ground truth         |
-    +-------------------------------+----------------------------------+
+    +-----------------------------------+----------------------------------+
+    |                                   | focus tabs: "model switching" /  |
+    |   3D view, chase camera behind    |  "died": IMM model probabilities |
+    |   and above the ego, following it |  + DW score & detection scores   |
+    |                                   +----------------------------------+
+    +-----------------------------------+ per-frame tabs: detections,      |
+    |  errors first | events            |  tracks, timing ms, ground truth |
+    +-----------------------------------+----------------------------------+
 
-The focus plots show ``focus/<kind>/...``: copies of the series of two tracks per
-scene that the logger picks (see ``viewer.logger._pick_focus``: a turning car whose
-turn models take over, and a track that died, preferably by its DW score; the reasons
-are in ``focus/about``). Any other track's series is
-under ``tracks/<id>/``: drag that entity from the streams panel into a plot, or edit a
-plot's entity filter to ``/tracks/<id>/**``.
+What a first look needs is on; what is noise for a first look is recorded but hidden
+(:data:`HIDDEN_BY_DEFAULT`, one click on its eye icon in the blueprint panel shows it).
+The 3D view's origin is the ego, so the camera (:data:`CHASE_EYE`, :data:`CHASE_TARGET`,
+metres in the ego frame: x forward, z up) follows the ego. The focus plots show one track
+of the scene under the cursor (``focus/<kind>/...``, one segment per scene, broken at every
+scene start) over a window of :data:`CURSOR_WINDOW` frames either side of the cursor; the
+legend is off (the series colours are named in each view's title). The time panel plays at
+the source's own frame rate. To plot any track: ``immmot inspect RECORDING --track ID``.
 """
 
 from __future__ import annotations
@@ -25,46 +27,101 @@ import rerun.blueprint as rrb
 
 from immmot.state import MODEL_NAMES
 from viewer import entities as E
+from viewer._common import KEY_FRAME_HZ
+from viewer import style as S
 
-KEY_FRAME_HZ = 2.0  # nuScenes key frames; the time panel plays back at real time
+CHASE_EYE = (-40.0, 0.0, 50.0)  # camera, ego frame (m): 40 m behind, 50 m above
+CHASE_TARGET = (20.0, 0.0, 0.0)  # looking at the road 20 m ahead of the ego
+CURSOR_WINDOW = 20  # frames either side of the cursor in the time-series views
+LOG_LEVELS_SHOWN = ("INFO", "WARN", "ERROR", "CRITICAL")  # the events view hides DEBUG (routine births, 1-2-hit deaths)
+
+HIDDEN_BY_DEFAULT: tuple[str, ...] = (
+    E.PREDICTIONS,  # fused and per-model predictions
+    E.DET_FILTERED,
+    E.DET_SUPPRESSED,
+    E.TRACKS_UNREPORTED,
+    E.association(2),
+)
 
 
 def _unit_axis() -> rrb.ScalarAxis:
     return rrb.ScalarAxis(range=(0.0, 1.0))
 
 
-def _focus_tab(kind: str, title: str) -> rrb.Vertical:
+def cursor_window(frames: int = CURSOR_WINDOW) -> rrb.TimeAxis:
+    """A time axis showing ``frames`` frames either side of the time cursor."""
+    return rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.cursor_relative(seq=-frames),
+                                                 end=rrb.TimeRangeBoundary.cursor_relative(seq=frames)))
+
+
+def series_view(origin: str, name: str, *, contents: str | list[str] = "$origin/**",
+                unit: bool = False) -> rrb.TimeSeriesView:
+    """A time-series view over a cursor window, legend off (the title names the colours)."""
+    return rrb.TimeSeriesView(origin=origin, contents=contents, name=name, axis_x=cursor_window(),
+                              axis_y=_unit_axis() if unit else None, plot_legend=rrb.PlotLegend(visible=False))
+
+
+def model_key(model_names: tuple[str, ...] = MODEL_NAMES) -> str:
+    """'CV blue, CA dark green, ...': the colour key written into view titles."""
+    return S.colour_key(model_names, S.model_colors(model_names))
+
+
+DW_KEY = (S.colour_key(("score", "active threshold", "tentative threshold"), S.DW_SERIES_RGB) + "; detection "
+          + S.colour_key(("raw", "DBSE"), S.DET_SCORE_RGB))
+
+
+def stats_view(origin: str, title: str, names: tuple[str, ...]) -> rrb.TimeSeriesView:
+    """A per-frame series view, legend off, colours named in the title."""
+    return rrb.TimeSeriesView(origin=origin, name=f"{title} ({S.colour_key(names, S.stats_colours(len(names)))})",
+                              plot_legend=rrb.PlotLegend(visible=False))
+
+
+def _focus_tab(kind: str, title: str, model_names: tuple[str, ...]) -> rrb.Vertical:
     return rrb.Vertical(
-        rrb.TimeSeriesView(origin=E.focus(kind, "imm"), name=f"{title}: IMM model probabilities",
-                           axis_y=_unit_axis()),
-        rrb.TimeSeriesView(origin=f"{E.FOCUS}/{kind}", contents=[f"+ $origin/dw", f"+ $origin/det_score"],
-                           name=f"{title}: DW score, thresholds, detection scores", axis_y=_unit_axis()),
+        series_view(E.focus(kind, "imm"), f"{title}: IMM model probabilities ({model_key(model_names)})", unit=True),
+        series_view(f"{E.FOCUS}/{kind}", f"{title}: DW score and detection scores ({DW_KEY})",
+                    contents=["+ $origin/dw", "+ $origin/det_score"], unit=True),
         name=title,
     )
 
 
-def default_blueprint(model_names: tuple[str, ...] = MODEL_NAMES, *, ground_truth: bool = True) -> rrb.Blueprint:
+def world_view(name: str = "3D: reported tracks, kept detections, ground truth (camera follows the ego)"
+               ) -> rrb.Spatial3DView:
+    """The 3D view: ego-centred chase camera, noisy layers hidden."""
+    return rrb.Spatial3DView(
+        origin="/" + E.EGO, contents=["/" + E.WORLD + "/**"], name=name,
+        eye_controls=rrb.EyeControls3D(position=CHASE_EYE, look_target=CHASE_TARGET, eye_up=(0.0, 0.0, 1.0)),
+        overrides={"/" + p: rrb.EntityBehavior(visible=False) for p in HIDDEN_BY_DEFAULT},
+    )
+
+
+def log_views() -> rrb.Tabs:
+    """Errors first (the error index), then the lifecycle events without the DEBUG routine."""
+    return rrb.Tabs(
+        rrb.TextLogView(origin="/" + E.ERRORS, name="errors: id switches, FP runs, FN runs, deaths"),
+        rrb.TextLogView(origin="/" + E.EVENTS, name="events",
+                        rows=rrb.TextLogRows(filter_by_log_level=list(LOG_LEVELS_SHOWN))),
+        name="errors and events",
+    )
+
+
+def default_blueprint(model_names: tuple[str, ...] = MODEL_NAMES, *, ground_truth: bool = True,
+                      frame_rate: float = KEY_FRAME_HZ) -> rrb.Blueprint:
     """The layout described in the module docstring."""
-    del model_names  # the series carry their own names and colours
     stats = [
-        rrb.TimeSeriesView(origin=E.STATS_DETECTIONS, name="detections per preprocessing step"),
-        rrb.TimeSeriesView(origin=E.STATS_TRACKS, name="tracks by status"),
-        rrb.TimeSeriesView(origin=E.STATS_TIMING, name="time per stage (ms)"),
+        stats_view(E.STATS_DETECTIONS, "detections per preprocessing step", E.STATS_DETECTIONS_SERIES),
+        stats_view(E.STATS_TRACKS, "tracks by status", E.STATS_TRACKS_SERIES),
+        stats_view(E.STATS_TIMING, "time per stage, ms", E.STATS_TIMING_SERIES),
     ]
     if ground_truth:
-        stats.append(rrb.TimeSeriesView(origin=E.STATS_GT, name="vs ground truth (centre distance)"))
+        stats.insert(0, stats_view(E.STATS_GT, "vs ground truth", E.STATS_GT_SERIES))
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(
-                rrb.Spatial3DView(origin=E.WORLD, name="3D world (global frame)",
-                                  eye_controls=rrb.EyeControls3D(tracking_entity="/" + E.EGO)),
-                rrb.TextLogView(origin=E.EVENTS, name="events"),
-                row_shares=[3.0, 1.0],
-            ),
+            rrb.Vertical(world_view(), log_views(), row_shares=[3.0, 1.2]),
             rrb.Vertical(
                 rrb.Tabs(
-                    _focus_tab("switching", "model switching"),
-                    _focus_tab("died", "died"),
+                    _focus_tab("switching", "model switching", model_names),
+                    _focus_tab("died", "died", model_names),
                     rrb.TextDocumentView(origin=E.FOCUS_ABOUT, name="this scene: why these tracks"),
                     rrb.TextDocumentView(origin=E.SCENES, name="scenes"),
                     name="tracks in focus",
@@ -74,6 +131,6 @@ def default_blueprint(model_names: tuple[str, ...] = MODEL_NAMES, *, ground_trut
             ),
             column_shares=[3.0, 2.0],
         ),
-        rrb.TimePanel(timeline=E.TIMELINE_FRAME, fps=KEY_FRAME_HZ),
+        rrb.TimePanel(timeline=E.TIMELINE_FRAME, fps=float(frame_rate)),
         collapse_panels=False,
     )

@@ -1,26 +1,5 @@
-"""What the ``immmot`` CLI calls for recordings; the CLI stays a thin layer over this.
-
-Options to add (see the report / README):
-
-``immmot track`` and ``immmot demo``::
-
-    --rrd PATH          write a Rerun recording (.rrd; missing folders are created; an existing
-                        file needs --force). demo: default recordings/demo.rrd, always replaced.
-    --connect [URL]     also stream live to a running viewer (rerun+http://127.0.0.1:9876/proxy,
-                        host:port or a port); without --rrd, stream only.
-    --no-points         leave the LiDAR point clouds out of the recording.
-    --no-ghosts         leave the per-model (CV/CA/CTRV/CTRA) prediction boxes out.
-
-``immmot view RRD [--web] [--web-port 9090] [--data-port 9091] [--no-browser]``
-
-Wiring (track)::
-
-    sink = make_sink(rrd, connect=connect, points=not no_points, ghosts=not no_ghosts, force=force)
-    stats, _ = track_nuscenes(..., sinks=[sink] if sink else [], load_points=needs_points(sink))
-    if sink: typer.echo(recording_summary(sink))
-
-``view``: ``raise typer.Exit(view_command(rrd, web=web, web_port=web_port, data_port=data_port,
-open_browser=not no_browser))``.
+"""What the ``immmot`` CLI calls for recordings (``track``, ``demo``, ``view``); the CLI stays a thin
+layer over this.
 """
 
 from __future__ import annotations
@@ -29,12 +8,14 @@ import os
 from pathlib import Path
 from typing import Callable
 
+from viewer._common import KEY_FRAME_HZ, point_mode
+
 DEMO_RECORDING = Path("recordings/demo.rrd")
 
 
-def make_sink(rrd: str | os.PathLike | None, *, connect: str | None = None, points: bool = True,
+def make_sink(rrd: str | os.PathLike | None, *, connect: str | None = None, points: bool | str = True,
               ghosts: bool = True, force: bool = False, recording_name: str | None = None, footer: bool = True,
-              per_scene: bool = False, writer_process: bool | None = None):
+              per_scene: bool = False, writer_process: bool | None = None, frame_rate: float = KEY_FRAME_HZ):
     """The recording sink for ``--rrd`` / ``--connect`` (None when neither is given).
 
     ``per_scene`` (``--rrd-per-scene``): written by a fresh writer process per scene
@@ -55,15 +36,16 @@ def make_sink(rrd: str | os.PathLike | None, *, connect: str | None = None, poin
     """
     if rrd is None and connect is None:
         return None
+    points = point_mode(points)  # a bad --points value is one error line before anything starts
     if connect is None and (per_scene if writer_process is None else writer_process):
         from viewer.process_sink import RecordingProcess
 
         return RecordingProcess(rrd, points=points, ghosts=ghosts, force=force, recording_name=recording_name,
-                                footer=footer, per_scene=per_scene)
+                                footer=footer, per_scene=per_scene, frame_rate=frame_rate)
     from viewer.logger import RerunSink
 
     return RerunSink(rrd, connect=connect, points=points, ghosts=ghosts, force=force,
-                     recording_name=recording_name, footer=footer, per_scene=per_scene)
+                     recording_name=recording_name, footer=footer, per_scene=per_scene, frame_rate=frame_rate)
 
 
 def needs_points(sink) -> bool:

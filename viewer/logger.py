@@ -1,42 +1,44 @@
 """RerunSink: streams the tracker's FrameReports into a Rerun recording (file and/or live viewer).
 
-Layout and timelines: see :mod:`viewer.entities` (the documented, stable tree).
+Layout and timelines: see :mod:`viewer.entities` (the documented, stable tree); the layout
+the viewer opens with: :mod:`viewer.blueprint`; colours: :mod:`viewer.style`.
+
+Data flow, one way: :meth:`RerunSink.on_frame` queues the (immutable) report; every
+``batch_frames`` frames (20 for files, 1 when streaming live) :meth:`RerunSink._flush_frames`
+concatenates the batch once (:class:`_Batch`), runs the per-frame bookkeeping that carries
+state from frame to frame (display-only ground-truth matching, hit counts, lifecycle events:
+:meth:`RerunSink._frame_records`), then each stream is converted and sent by its own
+``log_<stream>`` function with one ``send_columns`` call per entity built straight from numpy
+buffers (:mod:`viewer._arrow`). At the end of a scene the per-track series, life stories
+(:mod:`viewer.story`), focus copies and the error index are sent, one call per track and
+series, sliced from one Arrow array per scene.
 
 Scenes: one recording holds the whole run; scenes follow one another on the ``frame``
-timeline (key frames numbered across the run) and on ``time``. To pick a scene: click its
-"scene ... starts at frame N" line in the event log (the time cursor jumps there), or use
-the frame ranges listed in ``scenes``; ``focus/about`` names the scene under the cursor.
+timeline (key frames numbered across the run) and on ``time``. Why not one recording per
+scene by default: .rrd files end with a footer and cannot be concatenated, and merging
+per-scene files at the end holds all the data in memory; why not one timeline per scene:
+Rerun keeps the footer's chunk index in memory until the file is closed and it grows with
+chunks x timelines (10-30 MB per scene with a timeline per scene). ``per_scene=True``
+writes one file per scene instead.
 
-Why not one recording per scene: the SDK writes one file per stream and .rrd files cannot
-be concatenated (each ends with a footer); merging per-scene files at the end (``rerun rrd
-merge``) holds all of the data in memory and costs ~0.5 s per 60 MB, and a run interrupted
-during the merge would have no recording. And why not one timeline per scene: the footer's
-chunk index, which Rerun keeps in memory until the file is closed, grows with chunks x
-timelines; with a timeline per scene RSS grew by 10-30 MB per scene (measured), with the
-two timelines by ~2 MB.
+Cost: the LiDAR sweep is decimated on a voxel grid for display (:func:`voxel_keep`: points at
+object height on a fine grid, ground points and points above the objects on coarse ones) and
+drawn in two flat colours without a per-point colour array; ``points="full"`` keeps every point coloured by height. Per-model
+and fused predictions are recorded for tracks that have been reported or matched
+``routine_hits`` detections (the one- and two-hit tracks of false detections are most of
+the boxes and their predictions say nothing); trails and velocity arrows for reported
+tracks. Measured figures: ``benchmarks/bench_viewer.py`` and docs/bench.
 
-Cost: :meth:`RerunSink.on_frame` only queues the report (no copy: reports are immutable
-snapshots). Every ``batch_frames`` frames (20 for files, 1 when streaming live) the queued
-frames are converted with a handful of numpy operations per entity and sent with one
-``send_columns`` call per entity, built straight from numpy buffers (:mod:`viewer._arrow`).
-Per-track series are kept for the whole scene and sent at its end, one call per track and
-series, as slices of one Arrow array per scene; they are written for tracks matched to at
-least ``series_min_hits`` detections (default 3: the many one- and two-hit tracks born
-from false detections are still drawn in 3D and listed in the event log, but get no plots
-of their own; each per-track series costs one chunk, ~150 us of CPU and ~4 kB of file).
-``points=False`` / ``ghosts=False`` leave out the LiDAR points / per-model boxes.
-
-Memory: the file sink is attached when the stream is created, so nothing accumulates
-beyond one batch of frames and one scene's per-track series, except Rerun's index of the
-chunks written, kept for the file's footer (~2 MB per scene of the demo world; ``footer=False``
+Memory: nothing accumulates beyond one batch of frames and one scene's per-track records,
+except Rerun's index of the chunks written, kept for the file's footer (``footer=False``
 for very long runs). At every scene end the allocator returns freed memory to the system
-(glibc ``malloc_trim``: Rerun's writer threads free what the logging thread allocated, and
-without it RSS grew by ~17 MB per scene).
+(glibc ``malloc_trim``: Rerun's writer threads free what the logging thread allocated).
 
 Robustness: a Ctrl-C arriving while the sink works is held until it is done (then raised
 as usual), so a batch is never half sent; :meth:`RerunSink.close` (which ``run_tracker``
-calls also on Ctrl-C and on errors) sends whatever is queued, flushes and closes the file, which then has its footer,
-passes ``rerun rrd verify`` and holds every frame handed to :meth:`RerunSink.on_frame`.
+calls also on Ctrl-C and on errors) sends whatever is queued, flushes and closes the file,
+which then has its footer, passes ``rerun rrd verify`` and holds every frame handed to
+:meth:`RerunSink.on_frame`.
 """
 
 from __future__ import annotations
@@ -64,12 +66,19 @@ from viewer import style as S
 from viewer._common import reserve_file as _reserve_file
 from viewer._common import reserve_folder as _reserve_folder
 from viewer._common import safe_name as _safe_name
+from viewer._common import KEY_FRAME_HZ, point_mode
 from viewer._common import sigint_deferred as _sigint_deferred
 from viewer.blueprint import default_blueprint
-from viewer.gt_match import GT_FN, GT_TP, GTMatcher
+from viewer.gt_match import GT_FN, GT_IDSW, GT_TP, GTMatch, GTMatcher
+from viewer.story import TrackLife, runs_of, story_markdown
 
 DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
 _F32 = np.float32
+VOXEL_GROUND_M = 3.0  # grid of the ground points kept for display
+VOXEL_BAND_M = 0.3  # grid of the points at object height: where detections and tracks are judged
+VOXEL_HIGH_M = 1.2  # grid of the points above OBJECT_TOP_M (buildings, trees: context only)
+GROUND_BAND_M = 0.3  # points less than this above the ego's ground level are ground
+OBJECT_TOP_M = 3.0  # top of the object band above the ground
 
 
 def grpc_url(connect: str) -> str:
@@ -91,8 +100,8 @@ def _heap_trimmer() -> Callable[[], None]:
 
     Rerun encodes and writes on its own threads, which free the buffers the logging thread
     allocated; with glibc's per-thread arenas the freed memory stays mapped and RSS grows
-    with every scene (measured: +17 MB per scene of the demo world, 0.8 GB over 40 scenes),
-    although nothing is held. Returning it at every scene end keeps the RSS flat.
+    with every scene although nothing is held. Returning it at every scene end keeps the
+    RSS flat.
     """
     if not sys.platform.startswith("linux"):
         return lambda: None
@@ -125,10 +134,13 @@ def check_listening(url: str, timeout: float = 1.5) -> None:
                          f"(`rerun`, or `rerun --serve-web --bind 127.0.0.1` for a browser)") from None
 
 
-def _box_columns(boxes: np.ndarray, lengths: np.ndarray) -> list[A.Column]:
+# ---------------------------------------------------------------------------------------- small converters
+
+
+def _box_columns(boxes: np.ndarray, lengths: np.ndarray | A.pa.Array) -> list[A.Column]:
     """(n, 7) cx cy cz w l h yaw -> centres, half sizes (box x along l), quaternions about z."""
     b = np.asarray(boxes, np.float64).reshape(-1, 7)
-    off = A.offsets_of(lengths)
+    off = lengths if isinstance(lengths, A.pa.Array) else A.offsets_of(lengths)
     half = 0.5 * b[:, [4, 3, 5]]
     q = np.zeros((len(b), 4), _F32)
     q[:, 2] = np.sin(0.5 * b[:, 6])
@@ -150,6 +162,7 @@ def _cat(arrays: list[np.ndarray], shape_tail: tuple[int, ...] = (), dtype=np.fl
 
 
 _SCORE_TXT = [f"{k / 100:.2f}" for k in range(101)] + ["?"]  # scores as text without per-value formatting
+_ID_TXT_CACHE: list[str] = []
 
 
 def _score_idx(scores: np.ndarray) -> list[int]:
@@ -165,25 +178,35 @@ def _score_labels(raw: np.ndarray, dbse: np.ndarray) -> list[str]:
     return [f"{t[a]} -> {t[b]}" for a, b in zip(_score_idx(raw), _score_idx(dbse))]
 
 
-class _Profile:
+def voxel_keep(xyz: np.ndarray, size: float) -> np.ndarray:
+    """Rows of ``xyz`` (n, 3) keeping the first point of every occupied ``size`` voxel.
+
+    Voxel indices are packed into one int64 key (21 bits per axis: +-1e6 voxels, ample for a
+    sweep) and deduplicated with one sort.
+    """
+    if not len(xyz):
+        return np.zeros(0, np.int64)
+    k = np.floor(np.asarray(xyz, np.float64) / size).astype(np.int64) & 0x1FFFFF
+    key = (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+    return np.sort(np.unique(key, return_index=True)[1])
+
+
+def _profile_start(acc: dict[str, float] | None) -> Callable[[str], None]:
     """Optional CPU-time breakdown of the batch sends (``RerunSink.profile = {}`` to collect, ms totals)."""
+    if acc is None:
+        return lambda name: None
+    state = {"t": time.thread_time(), "name": None}
 
-    __slots__ = ("acc", "t", "name")
-
-    def __init__(self, acc: dict[str, float] | None) -> None:
-        self.acc, self.t, self.name = acc, time.thread_time(), None
-
-    @staticmethod
-    def start(acc: dict[str, float] | None) -> Callable[[str], None]:
-        if acc is None:
-            return lambda name: None
-        return _Profile(acc)
-
-    def __call__(self, name: str) -> None:
+    def mark(name: str) -> None:
         now = time.thread_time()
-        if self.name is not None:
-            self.acc[self.name] = self.acc.get(self.name, 0.0) + 1e3 * (now - self.t)
-        self.t, self.name = now, name
+        if state["name"] is not None:
+            acc[state["name"]] = acc.get(state["name"], 0.0) + 1e3 * (now - state["t"])
+        state["t"], state["name"] = now, name
+
+    return mark
+
+
+# ---------------------------------------------------------------------------------------- per-frame records
 
 
 @dataclass(slots=True)
@@ -192,17 +215,27 @@ class _Row:
 
     frame_no: int
     timestamp: float
-    scene_index: int
     report: FrameReport | None
     # filled when the batch is sent (per live track of the frame)
     ids: np.ndarray | None = None
     labels: np.ndarray | None = None
     mu: np.ndarray | None = None
     score: np.ndarray | None = None
+    status: np.ndarray | None = None
+    reported: np.ndarray | None = None
     det_raw: np.ndarray | None = None
     det_dbse: np.ndarray | None = None
     matched: np.ndarray | None = None
-    gt_yaw: np.ndarray | None = None  # yaw of the matched ground-truth box, nan if none
+    loglik: np.ndarray | None = None  # (T', M) per-model log-likelihood of the matched detection
+    xy: np.ndarray | None = None  # (T', 2) track centres
+    gt_inst: list[str] | None = None  # per track: matched ground-truth instance, "" if none
+    gt_dist: np.ndarray | None = None  # per track: centre distance to it, nan if none
+    gt_yaw: np.ndarray | None = None  # per track: yaw of the matched ground-truth box, nan if none
+    # ground truth of the frame (display matching): instances, status, centres
+    g_inst: list[str] | None = None
+    g_status: np.ndarray | None = None
+    g_xy: np.ndarray | None = None
+    has_gt: bool = False
 
 
 @dataclass(slots=True)
@@ -211,7 +244,282 @@ class _Scene:
     first_frame: int
     rows: list[_Row] = field(default_factory=list)
     flushed: int = 0  # rows[:flushed] are sent (per-frame entities)
-    died: dict[int, tuple[int, str]] = field(default_factory=dict)  # track id -> (frame_no, reason)
+    died: dict[int, tuple[int, str, np.ndarray]] = field(default_factory=dict)  # id -> (frame, reason, xy)
+    events: dict[int, list[tuple[int, str, str]]] = field(default_factory=lambda: collections.defaultdict(list))
+    id_switches: list[tuple[int, str, int, int, float, float]] = field(default_factory=list)
+    # (frame, gt instance, new track, old track, x, y)
+    status_names: tuple[str, ...] = ()
+
+
+@dataclass(slots=True)
+class _Batch:
+    """The frames of one batch, concatenated once for every ``log_<stream>`` function."""
+
+    rows: list[_Row]
+    reps: list[FrameReport]
+    idx: list[A.Time]  # the batch's timeline columns
+    poses: np.ndarray  # (K, 4, 4)
+    # detections (all raw detections of the batch)
+    nd: np.ndarray
+    d_frame: np.ndarray
+    d_box: np.ndarray
+    d_lab: np.ndarray
+    d_reason: np.ndarray
+    d_raw: np.ndarray
+    d_dbse: np.ndarray
+    d_off: np.ndarray
+    # predictions (tracks alive before the update)
+    npred: np.ndarray
+    p_box: np.ndarray
+    p_lab: np.ndarray
+    p_off: np.ndarray
+    # tracks after the update
+    nt: np.ndarray
+    t_ids: np.ndarray
+    t_lab: np.ndarray
+    t_box: np.ndarray
+    t_out: np.ndarray  # reported this frame
+    t_active: np.ndarray
+    t_start: np.ndarray
+
+    @property
+    def K(self) -> int:
+        return len(self.rows)
+
+
+def _make_batch(rows: list[_Row], idx: list[A.Time]) -> _Batch:
+    reps = [r.report for r in rows]
+    dets = [p.frame.detections for p in reps]
+    nd = np.array([len(d) for d in dets])
+    npred = np.array([len(p.pred_id) for p in reps])
+    nt = np.array([len(p.track_id) for p in reps])
+    t_status = _cat([p.track_status for p in reps], (), np.int8)
+    names = reps[-1].status_names
+    return _Batch(
+        rows=rows, reps=reps, idx=idx, poses=np.stack([np.asarray(p.frame.ego_pose, np.float64) for p in reps]),
+        nd=nd, d_frame=np.repeat(np.arange(len(rows)), nd), d_box=_cat([d.boxes for d in dets], (7,)),
+        d_lab=_cat([d.label for d in dets], (), np.int64), d_reason=_cat([p.det_reason for p in reps], (), np.int8),
+        d_raw=_cat([p.det_score_raw for p in reps]), d_dbse=_cat([p.det_score for p in reps]),
+        d_off=np.r_[0, np.cumsum(nd)],
+        npred=npred, p_box=_cat([p.pred_box for p in reps], (7,)), p_lab=_cat([p.pred_label for p in reps], (), np.int64),
+        p_off=np.r_[0, np.cumsum(npred)],
+        nt=nt, t_ids=_cat([p.track_id for p in reps], (), np.int64), t_lab=_cat([p.track_label for p in reps], (), np.int64),
+        t_box=_cat([p.track_box for p in reps], (7,)), t_out=_cat([p.track_output for p in reps], (), bool),
+        t_active=t_status == (names.index("active") if "active" in names else 1), t_start=np.r_[0, np.cumsum(nt)],
+    )
+
+
+# ---------------------------------------------------------------------------------------- one stream each
+
+Send = Callable[..., None]
+
+
+def log_ego(send: Send, b: _Batch) -> None:
+    """``world/ego``: the ego pose of every frame (global_T_ego)."""
+    K = b.K
+    send(E.EGO, indexes=b.idx, columns=[
+        A.uniform(A.TRANSFORM["translation"], A.fixed(b.poses[:, :3, 3], A.VEC3), 1, K),
+        A.uniform(A.TRANSFORM["mat3x3"], A.fixed(b.poses[:, :3, :3].transpose(0, 2, 1).reshape(K, 9), A.MAT3), 1, K)])
+
+
+def log_lidar(send: Send, b: _Batch, mode: str) -> None:
+    """``world/lidar`` (+ ``world/lidar/ground``): the sweep, decimated for display or in full."""
+    clouds = [p.frame.points for p in b.reps]
+    if mode == "full":
+        n = np.array([0 if c is None else len(c) for c in clouds], np.int32)
+        xyz = np.empty((int(n.sum()), 3), _F32)
+        col = np.empty(len(xyz), np.uint32)
+        a = 0
+        for c, ln, gz in zip(clouds, n.tolist(), b.poses[:, 2, 3].tolist()):
+            if ln:
+                xyz[a:a + ln] = c[:, :3]  # one strided copy per cloud, straight into the batch buffer
+                col[a:a + ln] = S.height_colors(xyz[a:a + ln, 2], gz)
+                a += ln
+        send(E.LIDAR, indexes=b.idx, columns=[A.listed(A.POINTS["positions"], A.fixed(xyz, A.VEC3), n),
+                                              A.listed(A.POINTS["colors"], A.colors(col), n)])
+        return
+    above, ground = [], []
+    for c, gz in zip(clouds, b.poses[:, 2, 3].tolist()):
+        if c is None or not len(c):
+            above.append(np.zeros((0, 3), _F32))
+            ground.append(np.zeros((0, 3), _F32))
+            continue
+        xyz = np.asarray(c[:, :3], _F32)
+        h = xyz[:, 2] - np.float32(gz)
+        low, high = h < GROUND_BAND_M, h >= OBJECT_TOP_M
+        band, top, gnd = xyz[~low & ~high], xyz[high], xyz[low]
+        above.append(np.concatenate([band[voxel_keep(band, VOXEL_BAND_M)], top[voxel_keep(top, VOXEL_HIGH_M)]]))
+        ground.append(gnd[voxel_keep(gnd, VOXEL_GROUND_M)])
+    for path, parts in ((E.LIDAR, above), (E.LIDAR_GROUND, ground)):
+        n = np.array([len(p) for p in parts], np.int32)
+        send(path, indexes=b.idx, columns=[A.listed(A.POINTS["positions"], A.fixed(_cat(parts, (3,), _F32), A.VEC3), n)])
+
+
+def log_detections(send: Send, b: _Batch) -> None:
+    """``world/detections/{kept,filtered,suppressed}``: raw detections by preprocessing outcome."""
+    for path, code in ((E.DET_KEPT, DET_KEPT), (E.DET_FILTERED, DET_SCORE_FILTER), (E.DET_SUPPRESSED, DET_NMS)):
+        sel = np.flatnonzero(b.d_reason == code)
+        ln = _counts(b.d_frame[sel], b.K)
+        send(path, indexes=b.idx, columns=[
+            *_box_columns(b.d_box[sel], ln), A.listed(A.BOXES["class_ids"], A.u16(b.d_lab[sel]), ln),
+            A.listed(A.BOXES["labels"], A.utf8(_score_labels(b.d_raw[sel], b.d_dbse[sel])), ln)])
+
+
+def log_predictions(send: Send, b: _Batch, keep: np.ndarray, model_names: tuple[str, ...] | None) -> None:
+    """``world/predictions/fused`` and (``model_names``) one ghost entity per model, for the ``keep`` rows."""
+    p_frame = np.repeat(np.arange(b.K), b.npred)
+    sel = np.flatnonzero(keep)
+    ln = _counts(p_frame[sel], b.K)
+    send(E.PRED_FUSED, indexes=b.idx, columns=_box_columns(b.p_box[sel], ln))
+    if model_names is None:
+        return
+    M = len(model_names)
+    pm_box = _cat([p.pred_model_box for p in b.reps], (M, 7))
+    pm_mask = _cat([p.model_mask for p in b.reps], (M,), bool) & keep[:, None]
+    for m, name in enumerate(model_names):
+        s = np.flatnonzero(pm_mask[:, m])
+        send(E.pred_model(name), indexes=b.idx, columns=_box_columns(pm_box[s, m], _counts(p_frame[s], b.K)))
+
+
+def _id_labels(ids: np.ndarray) -> list[str]:
+    return [str(i) for i in ids.tolist()]
+
+
+def log_tracks(send: Send, b: _Batch, established: np.ndarray) -> None:
+    """``world/tracks`` (reported, labelled with the id), ``world/tracks/unreported`` (the ``established``
+    ones: confirmed, or matched to 2 detections) and the velocity arrows of the reported tracks."""
+    t_frame = np.repeat(np.arange(b.K), b.nt)
+    for path, sel in ((E.TRACKS_3D, b.t_out), (E.TRACKS_UNREPORTED, ~b.t_out & established)):
+        rows = np.flatnonzero(sel)
+        off = A.offsets_of(_counts(t_frame[rows], b.K))
+        send(path, indexes=b.idx, columns=[
+            *_box_columns(b.t_box[rows], off), A.listed(A.BOXES["class_ids"], A.u16(b.t_lab[rows]), off),
+            A.listed(A.BOXES["labels"], A.utf8(_id_labels(b.t_ids[rows])), off)])
+    rows = np.flatnonzero(b.t_out)
+    off = A.offsets_of(_counts(t_frame[rows], b.K))
+    vel = np.zeros((len(rows), 3), _F32)
+    vel[:, :2] = _cat([p.track_velocity for p in b.reps], (2,))[rows]
+    send(E.VELOCITY, indexes=b.idx, columns=[
+        A.listed(A.ARROWS["origins"], A.fixed(b.t_box[rows, :3], A.VEC3), off),
+        A.listed(A.ARROWS["vectors"], A.fixed(vel, A.VEC3), off),
+        A.listed(A.ARROWS["colors"], A.colors(S.CLASS_PACKED[b.t_lab[rows]]), off)])
+
+
+class Trails:
+    """``world/tracks/trails``: the last ``length`` centres of every reported track, vectorised.
+
+    The history of the previous ``length - 1`` frames is kept across batches (cleared at each
+    scene start). A track is alive on consecutive frames, so in the (id, frame)-sorted rows
+    of the history window its previous centres are the rows just before it.
+    """
+
+    def __init__(self, length: int) -> None:
+        self.length = int(length)
+        self.hist: collections.deque = collections.deque(maxlen=self.length - 1)
+
+    def clear(self) -> None:
+        self.hist.clear()
+
+    def log(self, send: Send, b: _Batch) -> None:
+        K, N = b.K, self.length
+        hist = list(self.hist)
+        H = len(hist)
+        h_n = np.array([len(h[0]) for h in hist] + b.nt.tolist(), np.int64)
+        all_ids = np.concatenate([h[0] for h in hist] + [b.t_ids])
+        all_lab = np.concatenate([h[1] for h in hist] + [b.t_lab])
+        all_c = np.concatenate([h[2] for h in hist] + [np.asarray(b.t_box[:, :3], _F32)])
+        all_out = np.concatenate([np.ones(len(h[0]), bool) for h in hist] + [b.t_out])
+        fidx = np.repeat(np.arange(H + K), h_n)
+        order = np.lexsort((fidx, all_ids))
+        ids_s, f_s = all_ids[order], fidx[order]
+        n = len(order)
+        new = np.ones(n, bool)
+        new[1:] = ids_s[1:] != ids_s[:-1]
+        grp_start = np.maximum.accumulate(np.where(new, np.arange(n), 0)) if n else np.zeros(0, np.int64)
+        p = np.flatnonzero((f_s >= H) & all_out[order])  # trails end at a reported track
+        start = np.maximum(grp_start[p], p - (N - 1))
+        ln = p - start + 1
+        keep = ln >= 2
+        p, start, ln = p[keep], start[keep], ln[keep]
+        o = np.argsort(f_s[p], kind="stable")
+        p, start, ln = p[o], start[o], ln[o]
+        tot = int(ln.sum())
+        first = np.repeat(np.cumsum(ln) - ln, ln)
+        gather = np.repeat(start, ln) + (np.arange(tot) - first)
+        pts = all_c[order][gather]
+        per_frame = _counts(f_s[p] - H, K)
+        send(E.TRAILS, indexes=b.idx, columns=[
+            A.listed(A.STRIPS["strips"], A.strips(pts, ln), per_frame),
+            A.listed(A.STRIPS["colors"], A.colors(S.CLASS_PACKED[all_lab[order][p]]), per_frame)])
+        for f in range(K):  # the last N-1 frames as history for the next batch
+            sl = slice(b.t_start[f], b.t_start[f + 1])
+            self.hist.append((b.t_ids[sl], b.t_lab[sl], np.asarray(b.t_box[sl, :3], _F32)))
+
+
+def log_associations(send: Send, b: _Batch) -> None:
+    """``world/associations/stage{1,2}``: fused prediction -> matched raw detection."""
+    for k in (1, 2):
+        pairs = [getattr(p, f"stage{k}").pairs for p in b.reps]
+        npairs = np.array([len(x) for x in pairs], np.int32)
+        a = _cat([b.p_box[b.p_off[f] + x[:, 0], :3] for f, x in enumerate(pairs)], (3,))
+        c = _cat([b.d_box[b.d_off[f] + x[:, 1], :3] for f, x in enumerate(pairs)], (3,))
+        pts = np.stack([a, c], axis=1).reshape(-1, 3)
+        send(E.association(k), indexes=b.idx,
+             columns=[A.listed(A.STRIPS["strips"], A.strips(pts, np.full(len(a), 2, np.int32)), npairs)])
+
+
+_GT_COLORS = np.array([S.pack1(S.GT_TP_RGB), S.pack1(S.GT_FN_RGB), S.pack1(S.GT_IDSW_RGB)], np.uint32)
+
+
+def log_ground_truth(send: Send, b: _Batch, matches: list[GTMatch | None]) -> None:
+    """``world/gt`` coloured TP / FN / IDSW and ``world/gt/false_positives`` (display-only matching)."""
+    g_box, g_col, g_lab, g_txt, n_g = [], [], [], [], np.zeros(b.K, np.int32)
+    fp_box, fp_txt, n_fp = [], [], np.zeros(b.K, np.int32)
+    for f, (rep, gm) in enumerate(zip(b.reps, matches)):
+        if gm is None:
+            continue
+        g = rep.frame.gt
+        g_box.append(g.boxes[gm.gt_rows])
+        g_col.append(_GT_COLORS[gm.gt_status])
+        g_lab.append(g.label[gm.gt_rows])
+        g_txt += [("FN" if s == GT_FN else f"TP {t}" if s == GT_TP else f"IDSW {p} -> {t}")
+                  for s, t, p in zip(gm.gt_status.tolist(), gm.gt_track.tolist(), gm.gt_prev_track.tolist())]
+        n_g[f] = len(gm.gt_rows)
+        out = np.flatnonzero(rep.track_output)
+        fp = out[gm.fp_rows]
+        fp_box.append(rep.track_box[fp])
+        fp_txt += [f"FP {i}" for i in rep.track_id[fp].tolist()]
+        n_fp[f] = len(fp)
+    z = np.zeros((0, 7))
+    send(E.GT, indexes=b.idx, columns=[
+        *_box_columns(_cat(g_box, (7,)) if g_box else z, n_g),
+        A.listed(A.BOXES["colors"], A.colors(_cat(g_col, (), np.uint32)), n_g),
+        A.listed(A.BOXES["class_ids"], A.u16(_cat(g_lab, (), np.int64)), n_g),
+        A.listed(A.BOXES["labels"], A.utf8(g_txt), n_g)])
+    send(E.GT_FP, indexes=b.idx, columns=[*_box_columns(_cat(fp_box, (7,)) if fp_box else z, n_fp),
+                                          A.listed(A.BOXES["labels"], A.utf8(fp_txt), n_fp)])
+
+
+def log_text(send: Send, b: _Batch, path: str, frames: list[int], texts: list[str], levels: list[str]) -> None:
+    """A TextLog entity: one row per text at batch frame ``frames[i]``."""
+    if not texts:
+        return
+    fr = np.array(frames)
+    send(path, indexes=[t.take(fr) for t in b.idx],
+         columns=[A.uniform(A.TEXTLOG["text"], A.utf8(texts), 1, len(texts)),
+                  A.uniform(A.TEXTLOG["level"], A.utf8(levels), 1, len(texts))])
+
+
+def log_stats(send: Send, b: _Batch, stats: np.ndarray, any_gt: bool) -> None:
+    """``stats/*``: one Scalars row per frame and entity (columns in entities' *_SERIES order)."""
+    for k, path in enumerate(E.STATS_ENTITIES):
+        if path == E.STATS_GT and not any_gt:
+            continue
+        vals = np.stack(stats[:, k]).astype(np.float64)
+        send(path, indexes=b.idx, columns=[A.uniform(A.SCALARS["scalars"], A.pa_f64(vals), vals.shape[1], b.K)])
+
+
+# ---------------------------------------------------------------------------------------- the sink
 
 
 class RerunSink:
@@ -220,32 +528,34 @@ class RerunSink:
     ``path``: the ``.rrd`` file to write (missing parent folders are created; an existing
     file is refused unless ``force``). ``connect``: also (or only, with ``path=None``) stream
     live to a running viewer's gRPC proxy (``rerun+http://127.0.0.1:9876/proxy``,
-    ``host:port`` or a port). ``points`` / ``ghosts``: include the LiDAR points / the
-    per-model ghost boxes. ``trail_length``: centres per trail. ``batch_frames``: frames per
-    ``send_columns`` batch (default 20 for a file, 1 when streaming). ``series_min_hits``:
-    detections a track needs for its own time series. ``gt_distance``: centre distance (m)
-    of the display-only ground-truth matching. ``footer=False``: no footer (chunk index) at
-    the end of the file, for very long runs: Rerun keeps that index in memory until the file
-    is closed (a few kB per chunk, ~2 MB per scene of the demo world); the file still loads
-    in the viewer and with ``RrdReader(...).stream()``, but ``rerun rrd verify`` wants the
-    footer (add it afterwards with ``rerun rrd optimize``).
+    ``host:port`` or a port). ``points``: ``"voxel"`` (or True, the default: decimated for
+    display), ``"full"`` (every point, coloured by height) or ``"none"`` (or False).
+    ``ghosts``: include the per-model prediction boxes. ``trail_length``: centres per trail.
+    ``batch_frames``: frames per ``send_columns`` batch (default 20 for a file, 1 when
+    streaming). ``routine_hits``: a track that dies with fewer matched detections is routine
+    (its death goes to ``events/routine`` at DEBUG) and its predictions are not drawn until
+    it has that many or is reported. ``gt_distance``: centre distance (m) of the display-only
+    ground-truth matching. ``frame_rate``: the source's frames per second, for the time
+    panel's playback (2 for nuScenes key frames, 10 for KITTI and Argoverse 2).
+    ``footer=False``: no footer (chunk index) at the end of the file, for very long runs:
+    Rerun keeps that index in memory until the file is closed; the file still loads in the
+    viewer and with ``RrdReader(...).stream()``, but ``rerun rrd verify`` wants the footer.
 
     ``per_scene=True``: ``path`` is a folder and every scene goes to its own recording,
     ``<path>/<scene>.rrd``, closed (footer written, memory returned) when the next scene
-    starts, so memory stays flat however many scenes a run has, and a scene is picked by
-    opening its file (``immmot view <path>`` opens them all, one recording each). The folder
-    must be new or empty (``force``: its ``.rrd`` files are replaced). Files only (no
-    ``connect``).
+    starts. The folder must be new or empty (``force``: its ``.rrd`` files are replaced).
+    Files only (no ``connect``).
 
     ``first_frame``: number of the first frame on the ``frame`` timeline (for a recording
     that continues a run, as the writer processes of :mod:`viewer.process_sink` do).
     """
 
     def __init__(self, path: str | os.PathLike | None, *, app_id: str = "immmot", connect: str | None = None,
-                 points: bool = True, ghosts: bool = True, force: bool = False, trail_length: int = 10,
-                 batch_frames: int | None = None, series_min_hits: int = 3, gt_distance: float = 2.0,
+                 points: bool | str = True, ghosts: bool = True, force: bool = False, trail_length: int = 10,
+                 batch_frames: int | None = None, routine_hits: int = 3, gt_distance: float = 2.0,
                  recording_name: str | None = None, model_names: tuple[str, ...] = MODEL_NAMES,
-                 footer: bool = True, per_scene: bool = False, first_frame: int = 0) -> None:
+                 footer: bool = True, per_scene: bool = False, first_frame: int = 0,
+                 frame_rate: float = KEY_FRAME_HZ) -> None:
         if path is None and connect is None:
             raise ValueError("RerunSink needs a path, a connect URL, or both")
         if per_scene and (path is None or connect is not None):
@@ -254,23 +564,28 @@ class RerunSink:
             raise ValueError(f"trail_length must be >= 2, got {trail_length}")
         if batch_frames is not None and batch_frames < 1:
             raise ValueError(f"batch_frames must be >= 1, got {batch_frames}")
+        if not frame_rate > 0:
+            raise ValueError(f"frame_rate must be > 0, got {frame_rate}")
         self.path = Path(path) if path is not None else None
         self.connect = grpc_url(connect) if connect is not None else None
         if self.connect is not None:
             check_listening(self.connect)
-        self.points, self.ghosts = bool(points), bool(ghosts)
-        self.trail_length = int(trail_length)
+        self.point_mode = point_mode(points)
+        self.points = self.point_mode != "none"
+        self.ghosts = bool(ghosts)
         self.batch_frames = int(batch_frames) if batch_frames else (1 if self.connect else 20)
-        self.series_min_hits = int(series_min_hits)
+        self.routine_hits = int(routine_hits)
         self.model_names = tuple(model_names)
+        self.frame_rate = float(frame_rate)
         self._model_colors = [S.pack1(c) for c in S.model_colors(self.model_names)]
         self._gt = GTMatcher(gt_distance)
+        self._trails = Trails(trail_length)
         self._closed = False
         self._first_frame = self._frame_no = int(first_frame)
         self._scene: _Scene | None = None
         self._scenes_seen: list[tuple[str, int, int]] = []  # (name, first frame, last frame)
-        self._trail_hist: collections.deque = collections.deque(maxlen=self.trail_length - 1)
         self._hits: collections.Counter = collections.Counter()
+        self._established: set[int] = set()  # confirmed or promoted, or matched to 2 detections
         self._thresholds: dict[str, tuple[float, float]] = {}
         self._viewer_ms = np.nan  # ms per frame spent in this sink during the previous batch
         self._batches = 0
@@ -280,7 +595,7 @@ class RerunSink:
         self.per_scene = bool(per_scene)
         self.files: list[Path] = []  # the recordings written (one, or one per scene)
         self._app_id, self._footer = app_id, footer
-        self._bp = default_blueprint(self.model_names)
+        self._bp = default_blueprint(self.model_names, frame_rate=self.frame_rate)
         if self.path is not None and self.per_scene:
             _reserve_folder(self.path, force)
         elif self.path is not None:
@@ -314,37 +629,47 @@ class RerunSink:
             for i, c in enumerate(TRACKING_CLASSES)]), static=True)
         rec.log(E.EGO, rr.TransformAxes3D(2.0), static=True)
         rec.log(E.EGO_BODY, rr.Boxes3D(centers=[[1.3, 0.0, 0.8]], half_sizes=[[2.3, 0.95, 0.8]],
-                                       colors=[(255, 255, 255)], radii=0.04, labels=["ego"]), static=True)
-        if self.points:
-            rec.log(E.LIDAR, rr.Points3D.from_fields(radii=0.04), static=True)
-        thin, mid = 0.02, 0.035
-        rec.log(E.DET_KEPT, rr.Boxes3D.from_fields(radii=mid), static=True)
-        rec.log(E.DET_FILTERED, rr.Boxes3D.from_fields(radii=thin, colors=[S.pack1(S.FILTERED_RGBA)]), static=True)
-        rec.log(E.DET_SUPPRESSED, rr.Boxes3D.from_fields(radii=thin, colors=[S.pack1(S.SUPPRESSED_RGB)]),
+                                       colors=[S.EGO_RGB], radii=0.06, labels=["ego"], fill_mode="majorwireframe"),
                 static=True)
-        rec.log(E.PRED_FUSED, rr.Boxes3D.from_fields(radii=thin, colors=[S.pack1(S.FUSED_RGB)]), static=True)
+        wire = "majorwireframe"
+        if self.point_mode == "full":
+            rec.log(E.LIDAR, rr.Points3D.from_fields(radii=0.04), static=True)
+        elif self.point_mode == "voxel":
+            rec.log(E.LIDAR, rr.Points3D.from_fields(radii=0.06, colors=[S.pack1(S.LIDAR_RGB)]), static=True)
+            rec.log(E.LIDAR_GROUND, rr.Points3D.from_fields(radii=0.06, colors=[S.pack1(S.LIDAR_GROUND_RGB)]),
+                    static=True)
+        thin, mid = 0.03, 0.05
+        rec.log(E.DET_KEPT, rr.Boxes3D.from_fields(radii=mid, fill_mode=wire, show_labels=False), static=True)
+        rec.log(E.DET_FILTERED, rr.Boxes3D.from_fields(radii=thin, colors=[S.pack1(S.FILTERED_RGB)], fill_mode=wire,
+                                                       show_labels=False), static=True)
+        rec.log(E.DET_SUPPRESSED, rr.Boxes3D.from_fields(radii=thin, colors=[S.pack1(S.SUPPRESSED_RGB)],
+                                                         fill_mode=wire, show_labels=False), static=True)
+        rec.log(E.PRED_FUSED, rr.Boxes3D.from_fields(radii=thin, colors=[S.pack1(S.FUSED_RGB)], fill_mode=wire),
+                static=True)
         if self.ghosts:
             for m, c in zip(self.model_names, self._model_colors):
-                rec.log(E.pred_model(m), rr.Boxes3D.from_fields(radii=0.015, colors=[c]), static=True)
-        rec.log(E.TRAILS, rr.LineStrips3D.from_fields(radii=0.05), static=True)
-        rec.log(E.VELOCITY, rr.Arrows3D.from_fields(radii=0.05), static=True)
+                rec.log(E.pred_model(m), rr.Boxes3D.from_fields(radii=0.02, colors=[c], fill_mode=wire), static=True)
+        rec.log(E.TRACKS_3D, rr.Boxes3D.from_fields(radii=0.1, fill_mode=wire, show_labels=True), static=True)
+        rec.log(E.TRACKS_UNREPORTED, rr.Boxes3D.from_fields(radii=0.04, fill_mode=wire, show_labels=False),
+                static=True)
+        rec.log(E.TRAILS, rr.LineStrips3D.from_fields(radii=0.06), static=True)
+        rec.log(E.VELOCITY, rr.Arrows3D.from_fields(radii=0.06), static=True)
         for k in (1, 2):
-            rec.log(E.association(k), rr.LineStrips3D.from_fields(radii=0.04, colors=[S.pack1(S.STAGE_RGB[k])]),
+            rec.log(E.association(k), rr.LineStrips3D.from_fields(radii=0.05, colors=[S.pack1(S.STAGE_RGB[k])]),
                     static=True)
-        rec.log(E.GT, rr.Boxes3D.from_fields(radii=mid), static=True)
-        rec.log(E.GT_FP, rr.Boxes3D.from_fields(radii=0.06, colors=[S.pack1(S.GT_FP_RGB)]), static=True)
+        rec.log(E.GT, rr.Boxes3D.from_fields(radii=mid, fill_mode=wire, show_labels=False), static=True)
+        rec.log(E.GT_FP, rr.Boxes3D.from_fields(radii=0.08, colors=[S.pack1(S.GT_FP_RGB)], fill_mode=wire,
+                                                show_labels=False), static=True)
         for path, names in ((E.STATS_DETECTIONS, E.STATS_DETECTIONS_SERIES), (E.STATS_TRACKS, E.STATS_TRACKS_SERIES),
                             (E.STATS_TIMING, E.STATS_TIMING_SERIES), (E.STATS_GT, E.STATS_GT_SERIES)):
-            colors = [S.STATS_PALETTE[i % len(S.STATS_PALETTE)] for i in range(len(names))]
-            rec.log(path, rr.SeriesLines(names=list(names), colors=colors), static=True)
+            rec.log(path, rr.SeriesLines(names=list(names), colors=S.stats_colours(len(names))), static=True)
         self._log_scenes_doc()
 
     def _log_scenes_doc(self) -> None:
         lines = ["# Scenes of this recording", "",
-                 "Scenes follow one another on the `frame` timeline. Pick one by clicking its "
-                 "\"scene ... starts at frame N\" line in the events log (the time cursor jumps there), "
-                 "or move the time cursor into its range below.", "",
-                 "| scene | frames (timeline `frame`) | key frames |", "|---|---|---|"]
+                 "Scenes follow one another on the `frame` timeline (each start is a mark on `scene_start` and a "
+                 "\"scene ... starts at frame N\" line in the events view: click it to move the time cursor there).",
+                 "", "| scene | frames (timeline `frame`) | key frames |", "|---|---|---|"]
         lines += [f"| {n} | {a} - {b} | {b - a + 1} |" for n, a, b in self._scenes_seen] or ["| (none yet) | | |"]
         self.rec.log(E.SCENES, rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
 
@@ -363,12 +688,13 @@ class RerunSink:
             self._end_scene()
             if self.per_scene:
                 self._open_scene_file(frame.scene)
-            self._scene = _Scene(frame.scene, self._frame_no)
-            self._trail_hist.clear()
+            self._scene = _Scene(frame.scene, self._frame_no, status_names=report.status_names)
+            self._trails.clear()
             self._hits = collections.Counter()
+            self._established = set()
             self._gt.reset()
         scene = self._scene
-        scene.rows.append(_Row(self._frame_no, float(frame.timestamp), int(frame.index), report))  # the commit
+        scene.rows.append(_Row(self._frame_no, float(frame.timestamp), report))  # the commit
         self._frame_no += 1
         if len(scene.rows) - scene.flushed >= self.batch_frames:
             self._flush_frames(scene)
@@ -441,7 +767,7 @@ class RerunSink:
         t0 = time.perf_counter()
         self._flush_frames(scene)
         c0 = time.thread_time()
-        self._send_track_series(scene)
+        _SceneEnd(self, scene).send()
         if self.profile is not None:
             key = "per-track series (scene end)"
             self.profile[key] = self.profile.get(key, 0.0) + 1e3 * (time.thread_time() - c0)
@@ -463,342 +789,359 @@ class RerunSink:
         if not rows:
             return
         t0 = time.perf_counter()
-        prof = _Profile.start(self.profile)
-        reps = [r.report for r in rows]
-        K = len(rows)
+        prof = _profile_start(self.profile)
         send = self.rec.send_columns
-        idx = self._times(rows)
-        self._thresholds = reps[-1].thresholds
-
+        prof("batch")
+        b = _make_batch(rows, self._times(rows))
+        self._thresholds = b.reps[-1].thresholds
+        prof("per-frame records (gt match, events, stats)")
+        rec = self._frame_records(scene, b)
         prof("ego")
-        # ego
-        poses = np.stack([np.asarray(p.frame.ego_pose, np.float64) for p in reps])
-        send(E.EGO, indexes=idx, columns=[
-            A.uniform(A.TRANSFORM["translation"], A.fixed(poses[:, :3, 3], A.VEC3), 1, K),
-            A.uniform(A.TRANSFORM["mat3x3"], A.fixed(poses[:, :3, :3].transpose(0, 2, 1).reshape(K, 9), A.MAT3),
-                      1, K)])
-
-        prof("lidar")
-        # lidar
-        if self.points:
-            clouds = [p.frame.points for p in reps]
-            n = np.array([0 if c is None else len(c) for c in clouds], np.int32)
-            xyz = np.empty((int(n.sum()), 3), _F32)
-            col = np.empty(len(xyz), np.uint32)
-            a = 0
-            for c, ln, gz in zip(clouds, n.tolist(), poses[:, 2, 3].tolist()):
-                if ln:
-                    xyz[a:a + ln] = c[:, :3]  # one strided copy per cloud, straight into the batch buffer
-                    col[a:a + ln] = S.height_colors(xyz[a:a + ln, 2], gz)
-                    a += ln
-            send(E.LIDAR, indexes=idx, columns=[
-                A.listed(A.POINTS["positions"], A.fixed(xyz, A.VEC3), n),
-                A.listed(A.POINTS["colors"], A.colors(col), n)])
-
+        log_ego(send, b)
+        if self.point_mode != "none":
+            prof("lidar")
+            log_lidar(send, b, self.point_mode)
         prof("detections")
-        # detections by preprocessing outcome
-        dets = [p.frame.detections for p in reps]
-        nd = np.array([len(d) for d in dets])
-        d_frame = np.repeat(np.arange(K), nd)
-        d_box = _cat([d.boxes for d in dets], (7,))
-        d_lab = _cat([d.label for d in dets], (), np.int64)
-        d_reason = _cat([p.det_reason for p in reps], (), np.int8)
-        d_raw = _cat([p.det_score_raw for p in reps])
-        d_dbse = _cat([p.det_score for p in reps])
-        d_off = np.r_[0, np.cumsum(nd)]
-        for path, code in ((E.DET_KEPT, DET_KEPT), (E.DET_FILTERED, DET_SCORE_FILTER), (E.DET_SUPPRESSED, DET_NMS)):
-            sel = np.flatnonzero(d_reason == code)
-            ln = _counts(d_frame[sel], K)
-            send(path, indexes=idx, columns=[
-                *_box_columns(d_box[sel], ln),
-                A.listed(A.BOXES["class_ids"], A.u16(d_lab[sel]), ln),
-                A.listed(A.BOXES["labels"], A.utf8(_score_labels(d_raw[sel], d_dbse[sel])), ln)])
-
+        log_detections(send, b)
         prof("predictions")
-        # predictions (fused and per model)
-        npred = np.array([len(p.pred_id) for p in reps])
-        p_box = _cat([p.pred_box for p in reps], (7,))
-        p_lab = _cat([p.pred_label for p in reps], (), np.int64)
-        p_off = np.r_[0, np.cumsum(npred)]
-        send(E.PRED_FUSED, indexes=idx, columns=[
-            *_box_columns(p_box, npred), A.listed(A.BOXES["class_ids"], A.u16(p_lab), npred)])
-        if self.ghosts:
-            M = len(self.model_names)
-            p_frame = np.repeat(np.arange(K), npred)
-            pm_box = _cat([p.pred_model_box for p in reps], (M, 7))
-            pm_mask = _cat([p.model_mask for p in reps], (M,), bool)
-            for m, name in enumerate(self.model_names):
-                sel = np.flatnonzero(pm_mask[:, m])
-                send(E.pred_model(name), indexes=idx, columns=_box_columns(pm_box[sel, m], _counts(p_frame[sel], K)))
-
+        log_predictions(send, b, rec.pred_keep, self.model_names if self.ghosts else None)
         prof("tracks")
-        # tracks
-        nt = np.array([len(p.track_id) for p in reps])
-        t_ids = _cat([p.track_id for p in reps], (), np.int64)
-        t_lab = _cat([p.track_label for p in reps], (), np.int64)
-        t_box = _cat([p.track_box for p in reps], (7,))
-        t_score = _cat([p.track_score for p in reps])
-        t_status = _cat([p.track_status for p in reps], (), np.int8)
-        names = reps[-1].status_names
-        active = t_status == (names.index("active") if "active" in names else 1)
-        colors = np.where(active, S.CLASS_PACKED[t_lab], S.CLASS_PACKED_DIM[t_lab])
-        tail = np.where(np.isnan(t_score), 102, _score_idx(t_score))
-        txt = _SCORE_TXT + [""]
-        letters = np.where(active, " A ", " T ").tolist()
-        labels = [f"{i}{s}{txt[k]}" for i, s, k in zip(t_ids.tolist(), letters, tail.tolist())]
-        t_off = A.offsets_of(nt)
-        send(E.TRACKS_3D, indexes=idx, columns=[
-            *_box_columns(t_box, nt), A.listed(A.BOXES["colors"], A.colors(colors), t_off),
-            A.listed(A.BOXES["class_ids"], A.u16(t_lab), t_off),
-            A.listed(A.BOXES["labels"], A.utf8(labels), t_off),
-            A.listed(A.BOXES["radii"], A.pa_f32(np.where(active, 0.07, 0.035)), t_off)])
-        vel = np.zeros((len(t_ids), 3), _F32)
-        vel[:, :2] = _cat([p.track_velocity for p in reps], (2,))
-        send(E.VELOCITY, indexes=idx, columns=[
-            A.listed(A.ARROWS["origins"], A.fixed(t_box[:, :3], A.VEC3), t_off),
-            A.listed(A.ARROWS["vectors"], A.fixed(vel, A.VEC3), t_off),
-            A.listed(A.ARROWS["colors"], A.colors(S.CLASS_PACKED[t_lab]), t_off)])
+        log_tracks(send, b, rec.track_established)
         prof("trails")
-        self._send_trails(rows, nt, t_ids, t_lab, t_box[:, :3], idx)
-
+        self._trails.log(send, b)
         prof("associations")
-        # associations: fused prediction -> raw detection, per stage
-        for k in (1, 2):
-            pairs = [getattr(p, f"stage{k}").pairs for p in reps]
-            npairs = np.array([len(x) for x in pairs], np.int32)
-            a = _cat([p_box[p_off[f] + x[:, 0], :3] for f, x in enumerate(pairs)], (3,))
-            b = _cat([d_box[d_off[f] + x[:, 1], :3] for f, x in enumerate(pairs)], (3,))
-            pts = np.stack([a, b], axis=1).reshape(-1, 3)
-            send(E.association(k), indexes=idx,
-                 columns=[A.listed(A.STRIPS["strips"], A.strips(pts, np.full(len(a), 2, np.int32)), npairs)])
+        log_associations(send, b)
+        prof("gt, stats, events: send")
+        log_ground_truth(send, b, rec.matches)
+        log_stats(send, b, rec.stats, rec.any_gt)
+        for path, (fr, txt, lvl) in rec.texts.items():
+            log_text(send, b, path, fr, txt, lvl)
+        prof("drop")
+        for r in rows:
+            r.report = None  # sent: drop the points and boxes
+        prof("")
+        scene.flushed += b.K
+        self._batches += 1
+        if self._batches % TRIM_EVERY_BATCHES == 0:
+            _trim_heap()
+        self._viewer_ms = 1e3 * (time.perf_counter() - t0) / b.K
 
-        prof("per-frame loop (gt match, events, stats)")
-        # ground truth (display-only matching), lifecycle events, per-frame stats; per frame, in order
-        g_box, g_col, g_lab, g_txt, n_g = [], [], [], [], np.zeros(K, np.int32)
-        fp_box, fp_txt, n_fp = [], [], np.zeros(K, np.int32)
-        ev_txt: list[str] = []
-        ev_lvl: list[str] = []
-        ev_frame: list[int] = []
-        stats = np.full((K, 4), None, object)
-        any_gt = False
-        gt_colors = np.array([S.pack1(S.GT_TP_RGB), S.pack1(S.GT_FN_RGB), S.pack1(S.GT_IDSW_RGB)], np.uint32)
-        t_start = np.r_[0, np.cumsum(nt)]
-        for f, (row, rep) in enumerate(zip(rows, reps)):
-            sl = slice(t_start[f], t_start[f + 1])
-            ids, lab = t_ids[sl], t_lab[sl]
+    def _frame_records(self, scene: _Scene, b: _Batch) -> _Records:
+        """Per frame, in order: ground-truth matching, hits, lifecycle events and stats (state carried
+        from frame to frame); fills each row with what the scene's series need."""
+        K = b.K
+        out = _Records(matches=[None] * K, stats=np.full((K, 4), None, object),
+                       pred_keep=np.zeros(int(b.npred.sum()), bool), track_established=np.zeros(len(b.t_ids), bool))
+        texts: dict[str, tuple[list[int], list[str], list[str]]] = {p: ([], [], []) for p in
+                                                                     (E.EVENTS, E.ROUTINE, E.SCENE_START)}
+
+        def say(path: str, f: int, text: str, level: str) -> None:
+            t = texts[path]
+            t[0].append(f)
+            t[1].append(text)
+            t[2].append(level)
+
+        M = len(self.model_names)
+        for f, (row, rep) in enumerate(zip(b.rows, b.reps)):
+            sl = slice(b.t_start[f], b.t_start[f + 1])
+            ids, lab = b.t_ids[sl], b.t_lab[sl]
+            n = len(ids)
             frame = rep.frame
-            texts, levels = [], []
             if row.frame_no == scene.first_frame:
-                texts.append(f"scene {scene.name} starts at frame {row.frame_no}")
-                levels.append("INFO")
-            out = np.flatnonzero(rep.track_output)
+                say(E.EVENTS, f, f"scene {scene.name} starts at frame {row.frame_no}", "INFO")
+                say(E.SCENE_START, f, f"scene {scene.name}", "INFO")
+            # predictions drawn for established tracks (known before this frame's update)
+            est = self._established
+            out.pred_keep[b.p_off[f]:b.p_off[f + 1]] = [int(i) in est for i in rep.pred_id.tolist()]
+            reported = np.asarray(rep.track_output, bool)
+            outr = np.flatnonzero(reported)
             gtc = np.full(4, np.nan)
-            gt_yaw = np.full(len(ids), np.nan)
+            gt_inst = [""] * n
+            gt_dist = np.full(n, np.nan)
+            gt_yaw = np.full(n, np.nan)
             if frame.gt is not None:
-                any_gt = True
-                gm = self._gt.match(frame.gt, rep.track_box[out], lab[out], ids[out])
+                out.any_gt = True
                 g = frame.gt
-                g_box.append(g.boxes[gm.gt_rows])
-                g_col.append(gt_colors[gm.gt_status])
-                g_lab.append(g.label[gm.gt_rows])
-                g_txt += [("FN" if s == GT_FN else f"TP {t}" if s == GT_TP else f"IDSW {p} -> {t}")
-                          for s, t, p in zip(gm.gt_status.tolist(), gm.gt_track.tolist(), gm.gt_prev_track.tolist())]
-                n_g[f] = len(gm.gt_rows)
-                fp = out[gm.fp_rows]
-                fp_box.append(rep.track_box[fp])
-                fp_txt += [f"FP {i}" for i in ids[fp].tolist()]
-                n_fp[f] = len(fp)
+                gm = self._gt.match(g, rep.track_box[outr], lab[outr], ids[outr])
+                out.matches[f] = gm
                 for j in gm.id_switches.tolist():
                     gi = int(gm.gt_rows[j])
-                    texts.append(f"id switch: ground truth {g.instance[gi][:8]} ({TRACKING_CLASSES[int(g.label[gi])]})"
-                                 f" is now track {int(gm.gt_track[j])}, was track {int(gm.gt_prev_track[j])}")
-                    levels.append("ERROR")
+                    scene.id_switches.append((row.frame_no, str(g.instance[gi]), int(gm.gt_track[j]),
+                                              int(gm.gt_prev_track[j]), float(g.boxes[gi, 0]), float(g.boxes[gi, 1])))
                 gtc = np.array([gm.tp, gm.fp, gm.fn, gm.idsw], np.float64)
-                hit = gm.track_gt >= 0
-                gt_yaw[out[hit]] = g.boxes[gm.gt_rows[gm.track_gt[hit]], 6]
+                hit = np.flatnonzero(gm.track_gt >= 0)
+                grow = gm.gt_rows[gm.track_gt[hit]]
+                tr = outr[hit]
+                for t, gr in zip(tr.tolist(), grow.tolist()):
+                    gt_inst[t] = str(g.instance[gr])
+                gt_dist[tr] = np.hypot(*(g.boxes[grow, :2] - rep.track_box[tr, :2]).T)
+                gt_yaw[tr] = g.boxes[grow, 6]
+                row.g_inst = [str(g.instance[r]) for r in gm.gt_rows.tolist()]
+                row.g_status = gm.gt_status
+                row.g_xy = g.boxes[gm.gt_rows, :2]
+                row.has_gt = True
             # lifecycle events, with the hits each track had
             matched_now = np.asarray(rep.track_time_since_update) == 0
             self._hits.update(ids[matched_now].tolist())
+            hits = self._hits
             ev = rep.events
             born = 0
             if len(ev):
                 cls_of = dict(zip(ids.tolist(), lab.tolist()))
                 cls_of.update(zip(rep.died_id.tolist(), rep.died_label.tolist()))
-                hits = self._hits
+                died_xy = dict(zip(rep.died_id.tolist(), np.asarray(rep.died_box)[:, :2].tolist()))
                 for tid, kind, why in zip(ev.track_id.tolist(), ev.kind, ev.reason):
                     h = hits.get(tid, 0)
+                    scene.events[tid].append((row.frame_no, kind, why))
+                    routine = kind == "born" or (kind == "died" and h < self.routine_hits)
                     if kind == "born":
                         born += 1
-                        level = "DEBUG"
-                    elif kind == "died":
-                        level = "WARN" if h >= self.series_min_hits else "DEBUG"
-                        scene.died[tid] = (row.frame_no, why)
-                    elif kind == "demoted":
-                        level = "WARN"
-                    else:
-                        level = "INFO"
+                    if kind == "died":
+                        scene.died[tid] = (row.frame_no, why, np.asarray(died_xy.get(tid, (np.nan, np.nan))))
+                    level = "DEBUG" if routine else "WARN" if kind in ("died", "demoted") else "INFO"
                     cname = TRACKING_CLASSES[cls_of[tid]] if tid in cls_of else "?"
-                    texts.append(f"track {tid} ({cname}, {h} hits) " + (why if why.startswith(kind) else
-                                                                          f"{kind}: {why}"))
-                    levels.append(level)
-            ev_txt += texts
-            ev_lvl += levels
-            ev_frame += [f] * len(texts)
+                    say(E.ROUTINE if routine else E.EVENTS, f,
+                        f"track {tid} ({cname}, {h} hits) " + (why if why.startswith(kind) else f"{kind}: {why}"), level)
+            est.update(int(i) for i in ids.tolist() if hits.get(int(i), 0) >= 2)
+            est.update(int(t) for t, k in zip(ev.track_id.tolist(), ev.kind) if k in ("confirmed", "promoted"))
+            out.track_established[sl] = [int(i) in est for i in ids.tolist()]
             # per-frame global series
             reason = rep.det_reason
             n_kept = int(np.count_nonzero(reason == DET_KEPT))
             n_nms = int(np.count_nonzero(reason == DET_NMS))
             n_det = len(reason)
-            n_act = int(np.count_nonzero(active[sl]))
+            n_act = int(np.count_nonzero(b.t_active[sl]))
             tm = rep.timings_ms
-            stats[f, 0] = np.array([n_det, n_det - np.count_nonzero(reason == DET_INVALID), n_kept + n_nms, n_kept],
-                                   np.float64)
-            stats[f, 1] = np.array([len(ids) - n_act, n_act, len(out), born, len(rep.died_id)], np.float64)
-            stats[f, 2] = np.array([tm.get(k, np.nan) for k in E.TIMING_STAGES] + [self._viewer_ms], np.float64)
-            stats[f, 3] = gtc
-            # what the scene's per-track series need (references into the report, no copies)
+            out.stats[f, 0] = np.array([n_det, n_det - np.count_nonzero(reason == DET_INVALID), n_kept + n_nms,
+                                        n_kept], np.float64)
+            out.stats[f, 1] = np.array([n - n_act, n_act, len(outr), born, len(rep.died_id)], np.float64)
+            out.stats[f, 2] = np.array([tm.get(k, np.nan) for k in E.TIMING_STAGES] + [self._viewer_ms], np.float64)
+            out.stats[f, 3] = gtc
+            # what the scene's per-track series need
             td = np.asarray(rep.track_det)
             upd = (td >= 0) & matched_now
-            det_raw = np.full(len(ids), np.nan)
-            det_dbse = np.full(len(ids), np.nan)
+            det_raw = np.full(n, np.nan)
+            det_dbse = np.full(n, np.nan)
             det_raw[upd] = rep.det_score_raw[td[upd]]
             det_dbse[upd] = rep.det_score[td[upd]]
+            ll = np.full((n, M), np.nan)
+            pid = np.asarray(rep.pred_id)
+            if len(pid) and n:
+                srt = np.argsort(pid, kind="stable")
+                pos = np.minimum(np.searchsorted(pid[srt], ids), len(pid) - 1)
+                had = (pid[srt][pos] == ids) & upd
+                ll[had] = np.asarray(rep.loglik)[srt[pos[had]]]
             row.ids, row.labels, row.mu, row.score = ids, lab, rep.track_mu, rep.track_score
-            row.det_raw, row.det_dbse, row.matched, row.gt_yaw = det_raw, det_dbse, upd, gt_yaw
+            row.status, row.reported = np.asarray(rep.track_status), reported
+            row.det_raw, row.det_dbse, row.matched, row.loglik = det_raw, det_dbse, upd, ll
+            row.xy = np.asarray(rep.track_box[:, :2], np.float64)
+            row.gt_inst, row.gt_dist, row.gt_yaw = gt_inst, gt_dist, gt_yaw
+        out.texts = texts
+        return out
 
-        prof("gt, stats, events: send")
-        z = np.zeros((0, 7))
-        send(E.GT, indexes=idx, columns=[
-            *_box_columns(_cat(g_box, (7,)) if g_box else z, n_g),
-            A.listed(A.BOXES["colors"], A.colors(_cat(g_col, (), np.uint32)), n_g),
-            A.listed(A.BOXES["class_ids"], A.u16(_cat(g_lab, (), np.int64)), n_g),
-            A.listed(A.BOXES["labels"], A.utf8(g_txt), n_g)])
-        send(E.GT_FP, indexes=idx, columns=[
-            *_box_columns(_cat(fp_box, (7,)) if fp_box else z, n_fp),
-            A.listed(A.BOXES["labels"], A.utf8(fp_txt), n_fp)])
-        for k, path in enumerate(E.STATS_ENTITIES):
-            if path == E.STATS_GT and not any_gt:
-                continue
-            vals = np.stack(stats[:, k]).astype(np.float64)
-            send(path, indexes=idx, columns=[A.uniform(A.SCALARS["scalars"], A.pa_f64(vals), vals.shape[1], K)])
-        if ev_txt:
-            fr = np.array(ev_frame)
-            send(E.EVENTS, indexes=[t.take(fr) for t in idx],
-                 columns=[A.uniform(A.TEXTLOG["text"], A.utf8(ev_txt), 1, len(ev_txt)),
-                          A.uniform(A.TEXTLOG["level"], A.utf8(ev_lvl), 1, len(ev_txt))])
-        prof("drop")
-        for r in rows:
-            r.report = None  # sent: drop the points and boxes
-        prof("")
-        scene.flushed += K
-        self._batches += 1
-        if self._batches % TRIM_EVERY_BATCHES == 0:
-            _trim_heap()
-        self._viewer_ms = 1e3 * (time.perf_counter() - t0) / K
 
-    def _send_trails(self, rows: list[_Row], nt: np.ndarray, ids: np.ndarray, labels: np.ndarray,
-                     centers: np.ndarray, idx: list[A.Time]) -> None:
-        """Last ``trail_length`` centres of every live track at every frame of the batch, vectorised.
+@dataclass(slots=True)
+class _Records:
+    matches: list[GTMatch | None]
+    stats: np.ndarray
+    pred_keep: np.ndarray
+    track_established: np.ndarray
+    any_gt: bool = False
+    texts: dict = field(default_factory=dict)
 
-        A track is alive on consecutive frames, so in the (id, frame)-sorted rows of the
-        history window its previous centres are the rows just before it.
-        """
-        K, N = len(rows), self.trail_length
-        hist = list(self._trail_hist)
-        H = len(hist)
-        h_n = np.array([len(h[0]) for h in hist] + nt.tolist(), np.int64)
-        all_ids = np.concatenate([h[0] for h in hist] + [ids])
-        all_lab = np.concatenate([h[1] for h in hist] + [labels])
-        all_c = np.concatenate([h[2] for h in hist] + [np.asarray(centers, _F32)])
-        fidx = np.repeat(np.arange(H + K), h_n)
-        order = np.lexsort((fidx, all_ids))
-        ids_s, f_s = all_ids[order], fidx[order]
-        n = len(order)
-        new = np.ones(n, bool)
-        new[1:] = ids_s[1:] != ids_s[:-1]
-        grp_start = np.maximum.accumulate(np.where(new, np.arange(n), 0)) if n else np.zeros(0, np.int64)
-        p = np.flatnonzero(f_s >= H)
-        start = np.maximum(grp_start[p], p - (N - 1))
-        ln = p - start + 1
-        keep = ln >= 2
-        p, start, ln = p[keep], start[keep], ln[keep]
-        o = np.argsort(f_s[p], kind="stable")
-        p, start, ln = p[o], start[o], ln[o]
-        tot = int(ln.sum())
-        first = np.repeat(np.cumsum(ln) - ln, ln)
-        gather = np.repeat(start, ln) + (np.arange(tot) - first)
-        pts = all_c[order][gather]
-        per_frame = _counts(f_s[p] - H, K)
-        self.rec.send_columns(E.TRAILS, indexes=idx, columns=[
-            A.listed(A.STRIPS["strips"], A.strips(pts, ln), per_frame),
-            A.listed(A.STRIPS["colors"], A.colors(S.CLASS_PACKED[all_lab[order][p]]), per_frame)])
-        # keep the last N-1 frames as history for the next batch
-        bounds = np.r_[0, np.cumsum(nt)]
-        for f in range(K):
-            sl = slice(bounds[f], bounds[f + 1])
-            self._trail_hist.append((ids[sl], labels[sl], np.asarray(centers[sl], _F32)))
 
-    # ------------------------------------------------------------------ per-track series (scene end)
+# ---------------------------------------------------------------------------------------- scene end
 
-    def _send_track_series(self, scene: _Scene) -> None:
-        rows = [r for r in scene.rows if r.ids is not None]
+
+class _SceneEnd:
+    """Everything sent when a scene ends: per-track series and stories, focus copies, the error index."""
+
+    def __init__(self, sink: RerunSink, scene: _Scene) -> None:
+        self.sink, self.scene = sink, scene
+        self.rows = [r for r in scene.rows if r.ids is not None]
+        self.uid = np.zeros(0, np.int64)  # the tracks with series of their own
+        self.routine_fp = [0, 0]  # false-positive boxes of routine tracks, and those tracks
+
+    def send(self) -> None:
+        rows = self.rows
         n = np.array([len(r.ids) for r in rows], np.int64)
         if not rows or n.sum() == 0:
-            self._send_focus(scene, None)
+            self._send_errors(None)
+            self._send_focus(None)
             return
-        ids = np.concatenate([r.ids for r in rows])
+        cat = lambda name: np.concatenate([getattr(r, name) for r in rows])  # noqa: E731
+        ids = cat("ids")
         rep = np.repeat(np.arange(len(rows)), n)
-        uid = np.unique(ids)
-        hits = np.array([self._hits.get(int(i), 0) for i in uid])
-        sel = np.flatnonzero(np.isin(ids, uid[hits >= self.series_min_hits]))
-        if not len(sel):
-            self._send_focus(scene, None)
+        order = np.lexsort((rep, ids))  # by track, then frame
+        ids, rep = ids[order], rep[order]
+        reported, status = cat("reported")[order], cat("status")[order]
+        gt_inst = np.array([s for r in rows for s in r.gt_inst], object)[order]
+        # series and a story of its own for every track that matters: confirmed or promoted by its
+        # lifecycle, matched to routine_hits detections, or matched to ground truth in 2 frames or more
+        hits = collections.Counter(ids[cat("matched")[order]].tolist())
+        gt_frames = collections.Counter(ids[gt_inst != ""].tolist())
+        confirmed = {tid for tid, evs in self.scene.events.items() if any(k in ("confirmed", "promoted") for _, k, _ in evs)}
+        uid = np.array(sorted({int(i) for i in np.unique(ids).tolist()
+                               if hits[i] >= self.sink.routine_hits or gt_frames[i] >= 2 or i in confirmed}), np.int64)
+        self.track = dict(ids=ids, rep=rep, reported=reported, status=status, gt_inst=gt_inst,
+                          lab=cat("labels")[order], mu=cat("mu")[order], score=cat("score")[order].astype(np.float64),
+                          matched=cat("matched")[order], xy=cat("xy")[order],
+                          det=np.column_stack([cat("det_raw")[order], cat("det_dbse")[order]]),
+                          loglik=cat("loglik")[order], gt_dist=cat("gt_dist")[order], gt_yaw=cat("gt_yaw")[order])
+        self.uid = uid
+        self._send_errors(self.track)
+        if not len(uid):
+            self._send_focus(None)
             return
-        order = sel[np.lexsort((rep[sel], ids[sel]))]  # by track, then frame
-        ro = rep[order]
-        ser = _SceneSeries(self, scene.name, ids[order],
-                           np.array([r.frame_no for r in rows])[ro], np.array([r.timestamp for r in rows])[ro])
-        lab = np.concatenate([r.labels for r in rows])[order]
-        mu = np.concatenate([r.mu for r in rows])[order]
-        score = np.concatenate([r.score for r in rows])[order].astype(np.float64)
-        matched = np.concatenate([r.matched for r in rows])[order]
-        det = np.column_stack([np.concatenate([r.det_raw for r in rows])[order],
-                               np.concatenate([r.det_dbse for r in rows])[order]])
-        thr = np.full((len(order), 2), np.nan)
+        sel = np.isin(ids, uid)
+        frame_no = np.array([r.frame_no for r in rows])
+        t = {k: v[sel] for k, v in self.track.items()}
+        ser = _SceneSeries(self.sink, t["ids"], frame_no[t["rep"]], np.array([r.timestamp for r in rows])[t["rep"]],
+                           self.scene.first_frame)
+        self._send_series(ser, t)
+        self._send_stories(t, frame_no)
+        self._send_focus((ser, t))
+
+    def _send_series(self, ser: _SceneSeries, t: dict) -> None:
+        sink = self.sink
+        thr = np.full((len(t["ids"]), 2), np.nan)
         for ci, cname in enumerate(TRACKING_CLASSES):
-            if cname in self._thresholds:
-                thr[lab == ci] = self._thresholds[cname]
-        ser.send("imm", mu, list(self.model_names), self._model_colors, E.track_imm)
+            if cname in sink._thresholds:
+                thr[t["lab"] == ci] = sink._thresholds[cname]
+        score = t["score"]
+        ser.send("imm", t["mu"], list(sink.model_names), sink._model_colors, E.track_imm)
         is_dw = ~np.isnan(thr[:, 0]) & ~np.isnan(score)
         ser.send("dw", np.column_stack([score, thr]), list(E.DW_SERIES), [S.pack1(c) for c in S.DW_SERIES_RGB],
                  E.track_dw, mask=is_dw)
         other = ~is_dw & ~np.isnan(score)  # confidence-style lifecycle scores: no thresholds to draw
         ser.send("dw", score[:, None], ["lifecycle score"], [S.pack1(S.DW_SERIES_RGB[0])], E.track_dw, mask=other)
-        ser.send("det_score", det, list(E.DET_SCORE_SERIES), [S.pack1(c) for c in S.DET_SCORE_RGB],
-                 E.track_det_score, mask=matched, points=True)
-        self._send_focus(scene, (ser, lab, mu, np.concatenate([r.gt_yaw for r in rows])[order], matched))
+        ser.send("det_score", t["det"], list(E.DET_SCORE_SERIES), [S.pack1(c) for c in S.DET_SCORE_RGB],
+                 E.track_det_score, mask=t["matched"], points=True)
+        ser.send("loglik", t["loglik"], [f"log-likelihood {m}" for m in sink.model_names], sink._model_colors,
+                 E.track_loglik, mask=t["matched"] & np.isfinite(t["loglik"]).any(axis=1), points=True)
 
-    def _send_focus(self, scene: _Scene, data: tuple | None) -> None:
+    def _send_stories(self, t: dict, frame_no: np.ndarray) -> None:
+        sink, scene = self.sink, self.scene
+        ids = t["ids"]
+        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+        ends = np.r_[starts[1:], len(ids)]
+        switches: dict[int, list[tuple[int, str, int]]] = collections.defaultdict(list)
+        for f, inst, new, old, _, _ in scene.id_switches:
+            switches[new].append((f, inst, old))
+        names = scene.status_names
+        for a, b in zip(starts.tolist(), ends.tolist()):
+            tid = int(ids[a])
+            cname = TRACKING_CLASSES[int(t["lab"][a])]
+            died = scene.died.get(tid)
+            life = TrackLife(
+                track_id=tid, class_name=cname, scene=scene.name, frame_no=frame_no[t["rep"][a:b]],
+                status=[names[s] if 0 <= s < len(names) else str(s) for s in t["status"][a:b].tolist()],
+                reported=t["reported"][a:b], matched=t["matched"][a:b], score=t["score"][a:b],
+                det_raw=t["det"][a:b, 0], det_dbse=t["det"][a:b, 1], mu=t["mu"][a:b], model_names=sink.model_names,
+                gt=t["gt_inst"][a:b].tolist(), events=scene.events.get(tid, []),
+                died=None if died is None else (died[0], died[1]), id_switches=switches.get(tid, []),
+                thresholds=sink._thresholds.get(cname))
+            sink.rec.log(E.track_story(tid), rr.TextDocument(story_markdown(life), media_type=rr.MediaType.MARKDOWN),
+                         static=True)
+
+    # ------------------------------------------------------------------ the error index
+
+    def _send_errors(self, t: dict | None) -> None:
+        """``errors``: id switches, FP runs of reported tracks, FN runs of ground-truth objects, deaths
+        of tracks that had matched ground truth; one row each at the frame where it starts."""
+        scene, rows = self.scene, self.rows
+        if not rows:
+            return
+        frame_no = np.array([r.frame_no for r in rows])
+        ts = np.array([r.timestamp for r in rows])
+        fpos = {int(f): k for k, f in enumerate(frame_no.tolist())}
+        ev: list[tuple] = []  # (frame, level, text, kind, track, other, gt, last, x, y)
+        for f, inst, new, old, x, y in scene.id_switches:
+            ev.append((f, "ERROR", f"id switch: ground truth {inst[:8]} is now track {new}, was track {old}",
+                       "idsw", new, old, inst, f, x, y))
+        if t is not None:
+            ids, rep = t["ids"], t["rep"]
+            has_gt = np.array([r.has_gt for r in rows])[rep]
+            starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+            ends = np.r_[starts[1:], len(ids)]
+            plotted = set(self.uid.tolist())
+            for a, b in zip(starts.tolist(), ends.tolist()):
+                tid = int(ids[a])
+                matched_gt = t["gt_inst"][a:b] != ""
+                if tid in scene.died and matched_gt.any():
+                    f, why, xy = scene.died[tid]
+                    inst = str(t["gt_inst"][a:b][matched_gt][-1])
+                    ev.append((f, "WARN", f"track {tid} died while following ground truth {inst[:8]}: {why}",
+                               "death", tid, -1, inst, f, float(xy[0]), float(xy[1])))
+                fp = t["reported"][a:b] & ~matched_gt & has_gt[a:b]
+                if tid not in plotted:  # a routine track (false detection): counted, not indexed
+                    self.routine_fp[0] += int(np.count_nonzero(fp))
+                    self.routine_fp[1] += int(fp.any())
+                    continue
+                for r0, r1 in runs_of(fp):
+                    f0, f1 = int(frame_no[rep[a + r0]]), int(frame_no[rep[a + r1]])
+                    x, y = t["xy"][a + r0]
+                    ev.append((f0, "WARN", f"false positive: track {tid} ({TRACKING_CLASSES[int(t['lab'][a])]}) "
+                               f"reported without ground truth in frames {f0}-{f1}", "fp", tid, -1, "", f1, x, y))
+        # FN runs per ground-truth object (frames where it has LiDAR points and no reported track)
+        seen: dict[str, list[tuple[int, bool, float, float]]] = collections.defaultdict(list)
+        for r in rows:
+            if r.has_gt:
+                for inst, st, xy in zip(r.g_inst, r.g_status.tolist(), r.g_xy.tolist()):
+                    seen[inst].append((r.frame_no, st == GT_FN, xy[0], xy[1]))
+        for inst, obs in seen.items():
+            fr = np.array([o[0] for o in obs])
+            fn = np.array([o[1] for o in obs])
+            for r0, r1 in runs_of(fn):  # maximal runs over the frames where the object has points
+                f0, f1 = int(fr[r0]), int(fr[r1])
+                ev.append((f0, "WARN", f"missed: ground truth {inst[:8]} not tracked in frames {f0}-{f1}",
+                           "fn", -1, -1, inst, f1, obs[r0][2], obs[r0][3]))
+        if not ev:
+            return
+        ev.sort(key=lambda e: (e[0], E.ERROR_KINDS.index(e[3])))
+        k = np.array([fpos[int(e[0])] for e in ev])
+        n = len(ev)
+        self.sink.rec.send_columns(E.ERRORS, indexes=[A.sequence(E.TIMELINE_FRAME, frame_no[k]),
+                                                      A.timestamp(E.TIMELINE_TIME, ts[k])], columns=[
+            A.uniform(A.TEXTLOG["text"], A.utf8([e[2] for e in ev]), 1, n),
+            A.uniform(A.TEXTLOG["level"], A.utf8([e[1] for e in ev]), 1, n),
+            *rr.AnyValues.columns(kind=[e[3] for e in ev], track=np.array([e[4] for e in ev], np.int64),
+                                  other_track=np.array([e[5] for e in ev], np.int64), gt=[e[6] for e in ev],
+                                  last_frame=np.array([e[7] for e in ev], np.int64),
+                                  x=np.array([e[8] for e in ev], np.float64), y=np.array([e[9] for e in ev], np.float64),
+                                  scene=[scene.name] * n)])
+
+    # ------------------------------------------------------------------ focus
+
+    def _send_focus(self, data: tuple | None) -> None:
+        scene, sink = self.scene, self.sink
         first, last = scene.rows[0], scene.rows[-1]
         lines = [f"# {scene.name}: frames {first.frame_no} - {last.frame_no} ({len(scene.rows)} key frames)", "",
                  "## Tracks in focus", ""]
         if data is None:
-            lines.append("No track of this scene was matched to enough detections to be plotted.")
+            lines.append("No track of this scene was confirmed, reported or matched to ground truth.")
         else:
-            ser, lab, mu, gt_yaw, matched = data
-            picks = _pick_focus(ser.ids, lab, mu, ser.frame_no, gt_yaw, matched, scene.died, self.model_names)
+            ser, t = data
+            died = {k: (v[0], v[1]) for k, v in scene.died.items()}
+            picks = _pick_focus(ser.ids, t["lab"], t["mu"], ser.frame_no, t["gt_yaw"], t["matched"], died,
+                                sink.model_names)
             for kind, pick in picks.items():
                 if pick is None:
                     lines.append(f"* **{kind}**: no candidate in this scene.")
                     continue
                 tid, why = pick
                 ser.copy_track(tid, kind)
-                cname = TRACKING_CLASSES[int(lab[np.flatnonzero(ser.ids == tid)[0]])]
-                lines.append(f"* **{kind}**: track {tid} ({cname}): {why}. Its own series: `tracks/{tid}/imm`, "
-                             f"`tracks/{tid}/dw`, `tracks/{tid}/det_score`.")
-        lines += ["", "Other tracks: drag `tracks/<id>/...` from the streams panel into a plot, or set a plot's "
-                  "entity filter to `/tracks/<id>/**` (the id is the first number of a track box's label)."]
-        self.rec.send_columns(E.FOCUS_ABOUT, indexes=self._times([first]), columns=[
+                cname = TRACKING_CLASSES[int(t["lab"][np.flatnonzero(ser.ids == tid)[0]])]
+                lines.append(f"* **{kind}**: track {tid} ({cname}): {why}. Inspect it: "
+                             f"`immmot inspect RECORDING --track {tid}`; its story: `immmot explain RECORDING "
+                             f"--track {tid}`.")
+        if self.routine_fp[0]:
+            lines += ["", f"Not in the error index: {self.routine_fp[0]} reported boxes of {self.routine_fp[1]} routine "
+                      f"tracks (fewer than {sink.routine_hits} detections, never confirmed) that matched no ground "
+                      "truth: their births and deaths are in `events/routine`."]
+        lines += ["", "Any other track: `immmot inspect RECORDING --track <id>` (the id is a track box's label), "
+                  "or drag `tracks/<id>/...` from the streams panel into a plot."]
+        sink.rec.send_columns(E.FOCUS_ABOUT, indexes=sink._times([first]), columns=[
             A.uniform(A.TEXTDOC["text"], A.utf8(["\n".join(lines)]), 1, 1),
             A.uniform(A.TEXTDOC["media_type"], A.utf8([str(rr.MediaType.MARKDOWN)]), 1, 1)])
 
@@ -808,25 +1151,23 @@ class _SceneSeries:
 
     Per-track entities carry the ``frame`` timeline only (every extra column costs each of
     the many per-track calls and every chunk's entry in the file's footer); the focus copies
-    carry ``time`` as well.
+    carry ``time`` as well, and start with a NaN row at the scene's first frame, which breaks
+    the line: a focus plot never joins the tracks of two scenes.
     """
 
-    def __init__(self, sink: RerunSink, scene: str, ids: np.ndarray, frame_no: np.ndarray, ts: np.ndarray) -> None:
-        self.sink, self.scene = sink, scene
-        self.ids, self.frame_no, self.ts = ids, frame_no, ts
-        self.sent: list[tuple[str, np.ndarray, np.ndarray, list[A.Column]]] = []
+    def __init__(self, sink: RerunSink, ids: np.ndarray, frame_no: np.ndarray, ts: np.ndarray,
+                 scene_first_frame: int) -> None:
+        self.sink, self.ids, self.frame_no, self.ts = sink, ids, frame_no, ts
+        self.scene_first_frame = scene_first_frame
+        self.sent: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, list[str], list[int], bool]] = []
 
     def send(self, kind: str, values: np.ndarray, names: list[str], colors: list[int],
              path_of: Callable[[int], str], mask: np.ndarray | None = None, points: bool = False) -> None:
         rows = np.flatnonzero(mask) if mask is not None else np.arange(len(self.ids))
         if not len(rows):
             return
-        R, W = len(rows), values.shape[1]
-        vals = A.pa_f64(np.ascontiguousarray(values[rows], np.float64))
-        d = A.SPOINTS if points else A.LINES
-        cols = [A.uniform(A.SCALARS["scalars"], vals, W, R),
-                A.uniform(d["names"], A.utf8(names * R), W, R),
-                A.uniform(d["colors"], A.colors(np.tile(np.asarray(colors, np.uint32), R)), W, R)]
+        vals = np.ascontiguousarray(values[rows], np.float64)
+        cols = self._columns(vals, names, colors, points)
         times = [A.sequence(E.TIMELINE_FRAME, self.frame_no[rows])]
         ids = self.ids[rows]
         starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
@@ -834,18 +1175,32 @@ class _SceneSeries:
         send = self.sink.rec.send_columns
         for a, b, tid in zip(starts.tolist(), ends.tolist(), ids[starts].tolist()):
             send(path_of(tid), indexes=[t.slice(a, b - a) for t in times], columns=[c.slice(a, b - a) for c in cols])
-        self.sent.append((kind, ids, rows, cols))
+        self.sent.append((kind, ids, rows, vals, names, colors, points))
+
+    @staticmethod
+    def _columns(vals: np.ndarray, names: list[str], colors: list[int], points: bool) -> list[A.Column]:
+        R, W = vals.shape
+        d = A.SPOINTS if points else A.LINES
+        return [A.uniform(A.SCALARS["scalars"], A.pa_f64(vals), W, R),
+                A.uniform(d["names"], A.utf8(names * R), W, R),
+                A.uniform(d["colors"], A.colors(np.tile(np.asarray(colors, np.uint32), R)), W, R)]
 
     def copy_track(self, tid: int, focus_kind: str) -> None:
-        """Send the series of one track again under ``focus/<focus_kind>/<kind>`` (with every timeline)."""
-        for kind, ids, rows, cols in self.sent:
+        """Send the series of one track again under ``focus/<focus_kind>/<kind>`` (with every timeline),
+        after a NaN row at the scene's first frame."""
+        first = np.flatnonzero(self.ids == tid)
+        t0 = self.ts[first[0]] - 1e-6 * (self.frame_no[first[0]] - self.scene_first_frame) if len(first) else 0.0
+        for kind, ids, rows, vals, names, colors, points in self.sent:
             hit = np.flatnonzero(ids == tid)
             if not len(hit):
                 continue
-            a, n = int(hit[0]), len(hit)
-            r = rows[a:a + n]
-            times = [A.sequence(E.TIMELINE_FRAME, self.frame_no[r]), A.timestamp(E.TIMELINE_TIME, self.ts[r])]
-            self.sink.rec.send_columns(E.focus(focus_kind, kind), indexes=times, columns=[c.slice(a, n) for c in cols])
+            r = rows[hit]
+            v = np.vstack([np.full((1, vals.shape[1]), np.nan), vals[hit]])
+            fr = np.r_[self.scene_first_frame, self.frame_no[r]]
+            ts = np.r_[min(t0, float(self.ts[r[0]])), self.ts[r]]
+            self.sink.rec.send_columns(E.focus(focus_kind, kind),
+                                       indexes=[A.sequence(E.TIMELINE_FRAME, fr), A.timestamp(E.TIMELINE_TIME, ts)],
+                                       columns=self._columns(v, names, colors, points))
 
 
 def _pick_focus(ids: np.ndarray, lab: np.ndarray, mu: np.ndarray, frame_no: np.ndarray, gt_yaw: np.ndarray,

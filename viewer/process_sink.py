@@ -56,7 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from immmot.state import MODEL_NAMES
-from viewer._common import reserve_file, reserve_folder, safe_name, sigint_deferred
+from viewer._common import KEY_FRAME_HZ, point_mode, reserve_file, reserve_folder, safe_name, sigint_deferred
 
 PRELOAD = ["viewer._writer_boot"]
 CLOSING_AT_ONCE = 2  # writers still finishing their file while the next scene's runs
@@ -346,11 +346,12 @@ class RecordingProcess:
     ``private_mb``).
     """
 
-    def __init__(self, path: str | os.PathLike, *, app_id: str = "immmot", points: bool = True,
+    def __init__(self, path: str | os.PathLike, *, app_id: str = "immmot", points: bool | str = True,
                  ghosts: bool = True, force: bool = False, trail_length: int = 10, batch_frames: int | None = None,
-                 series_min_hits: int = 3, gt_distance: float = 2.0, recording_name: str | None = None,
+                 routine_hits: int = 3, gt_distance: float = 2.0, recording_name: str | None = None,
                  model_names: tuple[str, ...] = MODEL_NAMES, footer: bool = True, per_scene: bool = False,
-                 queue_frames: int = 32, timeout: float = 120.0, start_method: str | None = None) -> None:
+                 queue_frames: int = 32, timeout: float = 120.0, start_method: str | None = None,
+                 frame_rate: float = KEY_FRAME_HZ) -> None:
         if path is None:
             raise ValueError("RecordingProcess writes files: it needs a path (stream live with RerunSink)")
         if trail_length < 2:
@@ -361,13 +362,15 @@ class RecordingProcess:
             raise ValueError(f"queue_frames must be >= 1, got {queue_frames}")
         self.path = Path(path)
         self.connect = None
-        self.points, self.ghosts = bool(points), bool(ghosts)
+        self.point_mode = point_mode(points)
+        self.points, self.ghosts = self.point_mode != "none", bool(ghosts)
         self.per_scene = bool(per_scene)
         self.recording_name = recording_name
         self.queue_frames, self.timeout = int(queue_frames), float(timeout)
-        self._opts = dict(app_id=app_id, points=self.points, ghosts=self.ghosts, trail_length=int(trail_length),
-                          batch_frames=batch_frames, series_min_hits=int(series_min_hits),
-                          gt_distance=float(gt_distance), model_names=tuple(model_names), footer=bool(footer))
+        self._opts = dict(app_id=app_id, points=self.point_mode, ghosts=self.ghosts, trail_length=int(trail_length),
+                          batch_frames=batch_frames, routine_hits=int(routine_hits),
+                          gt_distance=float(gt_distance), model_names=tuple(model_names), footer=bool(footer),
+                          frame_rate=float(frame_rate))
         if self.per_scene:
             reserve_folder(self.path, force)
             self.files: list[Path] = []

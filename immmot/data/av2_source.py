@@ -70,6 +70,7 @@ VERSION = "v1.0-av2"
 SPLIT = "av2_log"
 POINTS_TO_NUSCENES = 1.0 / 3.0
 """nuScenes-equivalent LiDAR points per AV2 interior point (~34k vs ~99k points per sweep)."""
+FRAME_RATE = 10.0  # annotated sweeps per second (the recording plays back at this rate)
 DEVKIT_FRAME_PERIOD_S = 0.5
 """The sample period the devkit hard-codes into TID and LGD."""
 METRICS_FILES = ("metrics_summary.json", "metrics_details.json")
@@ -194,7 +195,7 @@ def _place(src: Path, dst: Path, force: bool) -> None:
 
 def track_av2(log_dir: str | os.PathLike, out: str | os.PathLike, *, detections: str | os.PathLike | None = None,
               simulate: bool = False, config: str | os.PathLike | None = None, overrides: list[str] | None = None,
-              rrd: str | os.PathLike | None = None, connect: str | None = None, points: bool = True,
+              rrd: str | os.PathLike | None = None, connect: str | None = None, points: bool | str = True,
               ghosts: bool = True, evaluate: bool = False, seed: int = 0, force: bool = False,
               echo: Callable[[str], None] = print) -> dict:
     """Track one AV2 log end to end; returns figures of the run (see the module docstring)."""
@@ -250,7 +251,7 @@ def track_av2(log_dir: str | os.PathLike, out: str | os.PathLike, *, detections:
             rrd.parent.mkdir(parents=True, exist_ok=True)
             tmp_rrd = rrd.parent / f".{rrd.stem}.partial-{uuid.uuid4().hex[:12]}.rrd"
         sink = make_sink(tmp_rrd, connect=connect, points=points, ghosts=ghosts, force=True,
-                         recording_name=rrd.stem if rrd is not None else av2.log_id)
+                         recording_name=rrd.stem if rrd is not None else av2.log_id, frame_rate=FRAME_RATE)
         results = ResultsSink()
         frames = iter_frames(av2, dets, load_points=needs_points(sink))
         stats = run_tracker(frames, cfg, [results] + ([sink] if sink else []), progress=Progress(len(av2)))

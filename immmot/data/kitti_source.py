@@ -443,7 +443,8 @@ def track_kitti(root: str | Path, out: str | Path, *, calib: str | Path | None, 
 
     from viewer.cli_support import make_sink, recording_summary
 
-    sink = make_sink(rrd, connect=connect, points=False, ghosts=ghosts, force=force, recording_name="kitti") \
+    sink = make_sink(rrd, connect=connect, points=False, ghosts=ghosts, force=force, recording_name="kitti",
+                     frame_rate=FRAME_RATE) \
         if (rrd is not None or connect is not None) else None
     results = KittiResultsSink({s.name: s.P2 for s in sequences}, image_size)
     folder = AtomicFolder(out, force)
