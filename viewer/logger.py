@@ -186,7 +186,8 @@ def voxel_keep(xyz: np.ndarray, size: float) -> np.ndarray:
     """
     if not len(xyz):
         return np.zeros(0, np.int64)
-    k = np.floor(np.asarray(xyz, np.float64) / size).astype(np.int64) & 0x1FFFFF
+    k = np.floor(np.multiply(xyz, np.float32(1.0 / size), dtype=np.float32)).astype(np.int64)
+    k &= 0x1FFFFF
     key = (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
     return np.sort(np.unique(key, return_index=True)[1])
 
@@ -585,7 +586,7 @@ class RerunSink:
         self._scene: _Scene | None = None
         self._scenes_seen: list[tuple[str, int, int]] = []  # (name, first frame, last frame)
         self._hits: collections.Counter = collections.Counter()
-        self._established: set[int] = set()  # confirmed or promoted, or matched to 2 detections
+        self._established = np.zeros(0, np.int64)  # sorted ids: confirmed or promoted, or matched to 2 detections
         self._thresholds: dict[str, tuple[float, float]] = {}
         self._viewer_ms = np.nan  # ms per frame spent in this sink during the previous batch
         self._batches = 0
@@ -691,7 +692,7 @@ class RerunSink:
             self._scene = _Scene(frame.scene, self._frame_no, status_names=report.status_names)
             self._trails.clear()
             self._hits = collections.Counter()
-            self._established = set()
+            self._established = np.zeros(0, np.int64)
             self._gt.reset()
         scene = self._scene
         scene.rows.append(_Row(self._frame_no, float(frame.timestamp), report))  # the commit
@@ -851,8 +852,7 @@ class RerunSink:
                 say(E.EVENTS, f, f"scene {scene.name} starts at frame {row.frame_no}", "INFO")
                 say(E.SCENE_START, f, f"scene {scene.name}", "INFO")
             # predictions drawn for established tracks (known before this frame's update)
-            est = self._established
-            out.pred_keep[b.p_off[f]:b.p_off[f + 1]] = [int(i) in est for i in rep.pred_id.tolist()]
+            out.pred_keep[b.p_off[f]:b.p_off[f + 1]] = np.isin(rep.pred_id, self._established, assume_unique=True)
             reported = np.asarray(rep.track_output, bool)
             outr = np.flatnonzero(reported)
             gtc = np.full(4, np.nan)
@@ -902,9 +902,11 @@ class RerunSink:
                     cname = TRACKING_CLASSES[cls_of[tid]] if tid in cls_of else "?"
                     say(E.ROUTINE if routine else E.EVENTS, f,
                         f"track {tid} ({cname}, {h} hits) " + (why if why.startswith(kind) else f"{kind}: {why}"), level)
-            est.update(int(i) for i in ids.tolist() if hits.get(int(i), 0) >= 2)
-            est.update(int(t) for t, k in zip(ev.track_id.tolist(), ev.kind) if k in ("confirmed", "promoted"))
-            out.track_established[sl] = [int(i) in est for i in ids.tolist()]
+            new = [i for i in ids[matched_now].tolist() if hits[i] >= 2]
+            new += [t for t, k in zip(ev.track_id.tolist(), ev.kind) if k in ("confirmed", "promoted")] if len(ev) else []
+            if new:
+                self._established = np.union1d(self._established, np.array(new, np.int64))
+            out.track_established[sl] = np.isin(ids, self._established)
             # per-frame global series
             reason = rep.det_reason
             n_kept = int(np.count_nonzero(reason == DET_KEPT))

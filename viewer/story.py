@@ -15,7 +15,9 @@ import numpy as np
 
 def frame_ranges(frames: np.ndarray | list[int], limit: int = 12) -> str:
     """``[3, 4, 5, 9, 11, 12]`` -> ``"3-5, 9, 11-12"`` (at most ``limit`` runs, then "...")."""
-    f = np.unique(np.asarray(frames, np.int64))
+    f = np.asarray(frames, np.int64)
+    if len(f) > 1 and not (np.diff(f) > 0).all():  # rows come in frame order; anything else is sorted here
+        f = np.unique(f)
     if not len(f):
         return "none"
     runs = [(int(r[0]), int(r[-1])) for r in np.split(f, np.flatnonzero(np.diff(f) != 1) + 1)]
