@@ -34,7 +34,7 @@ def _life(**kw) -> TrackLife:
 def test_story_tells_birth_hits_models_ground_truth_and_death():
     md = story_markdown(_life())
     assert md.startswith("# Track 40 (car), scene scene-0001")
-    assert "**Born** at frame 10 from a detection with score 0.50 (DBSE 0.55): born tentative" in md
+    assert "**Born** at frame 10 from a detection with score 0.50 (DBSE 0.55): tentative: det score 0.500." in md
     assert "(6 frames): matched in 4 (10-12, 14), missed in 2 (13, 15)" in md
     assert "**Reported** in 4 frames (11-14)" in md
     assert "**Promoted** at frame 11: DW 0.31 >= active 0.30" in md

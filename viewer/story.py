@@ -59,6 +59,14 @@ class TrackLife:
     thresholds: tuple[float, float] | None = None  # (active, tentative) lifecycle thresholds
 
 
+def _reason(kind: str, why: str) -> str:
+    """The lifecycle's reason text without its leading kind ("demoted: DW 0.29 < ..." -> "DW 0.29 < ...")."""
+    for head in (f"{kind}: ", f"{kind} "):
+        if why.startswith(head):
+            return why[len(head):]
+    return why
+
+
 def _model_story(life: TrackLife) -> str:
     if life.mu.shape[1] < 2:
         return f"One motion model ({life.model_names[0] if life.model_names else '?'}): no switching."
@@ -107,7 +115,7 @@ def story_markdown(life: TrackLife) -> str:
     raw0, dbse0 = life.det_raw[0], life.det_dbse[0]
     score_txt = f" from a detection with score {raw0:.2f} (DBSE {dbse0:.2f})" if np.isfinite(raw0) else ""
     lines.append(f"* **Born** at frame {born[0][0] if born else first}{score_txt}"
-                 + (f": {born[0][2]}." if born else "."))
+                 + (f": {_reason('born', born[0][2])}." if born else "."))
     alive = len(fr)
     hits = int(np.count_nonzero(life.matched))
     lines.append(f"* **Alive** frames {first}-{last} ({alive} frames): matched in {hits} "
@@ -116,7 +124,7 @@ def story_markdown(life: TrackLife) -> str:
                  f"({frame_ranges(fr[life.reported])}).")
     changes = [e for e in life.events if e[1] in ("confirmed", "promoted", "demoted")]
     for f, kind, why in changes[:10]:
-        lines.append(f"* **{kind.capitalize()}** at frame {f}: {why}.")
+        lines.append(f"* **{kind.capitalize()}** at frame {f}: {_reason(kind, why)}.")
     if len(changes) > 10:
         lines.append(f"* ... {len(changes) - 10} more promotions and demotions.")
     sc = life.score[np.isfinite(life.score)]
@@ -126,7 +134,7 @@ def story_markdown(life: TrackLife) -> str:
     lines.append(f"* {_model_story(life)}")
     lines += [f"* {t}" for t in _gt_story(life)]
     if life.died is not None:
-        lines.append(f"* **Died** at frame {life.died[0]}: {life.died[1]}.")
+        lines.append(f"* **Died** at frame {life.died[0]}: {_reason('died', life.died[1])}.")
     else:
         lines.append(f"* **Alive** at the end of the scene (frame {last}).")
     return "\n".join(lines) + "\n"
