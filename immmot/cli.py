@@ -58,6 +58,8 @@ PointsOpt = Annotated[str, typer.Option(
 PerSceneOpt = Annotated[bool, typer.Option(
     "--rrd-per-scene", help="--rrd names a folder: one recording per scene (flat memory on long runs).")]
 NoGhostsOpt = Annotated[bool, typer.Option("--no-ghosts", help="Leave the per-model prediction boxes out.")]
+DataPortOpt = Annotated[int, typer.Option(
+    help="Port of the plain HTTP server that hands the recording file to the web viewer page.")]
 SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a config key: a.b.c=value (repeatable).")]
 
 
@@ -301,13 +303,65 @@ def view(
     rrd: Annotated[Path, typer.Argument(help="Recording to open (.rrd).")],
     web: Annotated[bool, typer.Option(help="Serve Rerun's web viewer on localhost (no display needed).")] = False,
     web_port: Annotated[int, typer.Option(help="Port of the web viewer page.")] = 9090,
-    data_port: Annotated[int, typer.Option(help="Port of the recording's data (gRPC).")] = 9091,
+    data_port: DataPortOpt = 9091,
     no_browser: Annotated[bool, typer.Option("--no-browser", help="Do not open a browser with --web.")] = False,
 ) -> None:
     """Open a recording in the Rerun viewer (or say how, when there is no display)."""
     from viewer.cli_support import view_command
 
     raise typer.Exit(view_command(rrd, web=web, web_port=web_port, data_port=data_port, open_browser=not no_browser))
+
+
+@app.command("inspect")
+@user_errors
+def inspect_(
+    rrd: Annotated[Path, typer.Argument(help="Recording (.rrd) with an error index.")],
+    track: Annotated[Optional[int], typer.Option(help="Track id to inspect.")] = None,
+    event: Annotated[Optional[str], typer.Option(
+        help="Error event kind: idsw (id switch), fp (false positive), fn (missed object), death.")] = None,
+    next_: Annotated[Optional[int], typer.Option(
+        "--next", help="Which matching event, 0-based in frame order: 0 the first (default), 1 the one after, ...")] = None,
+    web: Annotated[bool, typer.Option(help="Serve Rerun's web viewer on localhost (the default without a display).")] = False,
+    connect: Annotated[Optional[str], typer.Option(
+        help="Drive a running native viewer (rerun+http://127.0.0.1:9876/proxy, host:port or a port).")] = None,
+    web_port: Annotated[int, typer.Option(help="Port of the web viewer page.")] = 9090,
+    data_port: DataPortOpt = 9091,
+    no_browser: Annotated[bool, typer.Option("--no-browser", help="Do not open a browser with --web.")] = False,
+    blueprint_out: Annotated[Optional[Path], typer.Option(
+        help="Write the inspector blueprint (.rbl) here and exit without opening a viewer.")] = None,
+) -> None:
+    """Show one error of a recording: the frame, the track's plots and story, the 3D view at the place.
+
+    The frame: with --event KIND the first event of that kind (of --track if given; an id switch
+    counts for both of its tracks), --next K the K-th (0-based); --track alone: the track's first
+    error event, else its first frame; neither: the first error event of any kind.
+    """
+    from viewer import inspect as insp
+
+    if web and connect is not None:
+        raise ImmmotError("give --web or --connect, not both")
+    index = insp.read_index(rrd)
+    target = insp.select(index, track=track, kind=event, nth=next_)
+    typer.echo(insp.describe(target))
+    if blueprint_out is not None:
+        insp.save_blueprint(index, target, blueprint_out)
+        typer.echo(f"wrote {blueprint_out} (blueprint of application {index.application_id!r}; open it with the "
+                   f"recording: `rerun {rrd} {blueprint_out}`; its time panel holds the cursor at frame {target.frame})")
+        return
+    raise typer.Exit(insp.show(index, target, web=web, connect=connect, web_port=web_port, data_port=data_port,
+                               open_browser=not no_browser, out=typer.echo))
+
+
+@app.command()
+@user_errors
+def explain(
+    rrd: Annotated[Path, typer.Argument(help="Recording (.rrd).")],
+    track: Annotated[int, typer.Option(help="Track id.")],
+) -> None:
+    """Print a track's life story and its error events."""
+    from viewer import inspect as insp
+
+    typer.echo(insp.explain(insp.read_index(rrd), track))
 
 
 from immmot.bench.cli import bench_app  # noqa: E402
