@@ -320,8 +320,9 @@ def inspect_(
     event: Annotated[Optional[str], typer.Option(
         help="Error event kind: idsw (id switch), fp (false positive), fn (missed object), death.")] = None,
     next_: Annotated[Optional[int], typer.Option(
-        "--next", help="Which matching event, 0-based in frame order: 0 the first (default), 1 the one after, ...")] = None,
-    web: Annotated[bool, typer.Option(help="Serve Rerun's web viewer on localhost (the default without a display).")] = False,
+        "--next", help="Which matching event, 0-based in frame order: 0 the first (default), 1 the next, ...")] = None,
+    web: Annotated[bool, typer.Option(
+        help="Serve Rerun's web viewer on localhost (the default without a display).")] = False,
     connect: Annotated[Optional[str], typer.Option(
         help="Drive a running native viewer (rerun+http://127.0.0.1:9876/proxy, host:port or a port).")] = None,
     web_port: Annotated[int, typer.Option(help="Port of the web viewer page.")] = 9090,
@@ -332,21 +333,25 @@ def inspect_(
 ) -> None:
     """Show one error of a recording: the frame, the track's plots and story, the 3D view at the place.
 
-    The frame: with --event KIND the first event of that kind (of --track if given; an id switch
-    counts for both of its tracks), --next K the K-th (0-based); --track alone: the track's first
-    error event, else its first frame; neither: the first error event of any kind.
+    --event KIND: the first event of that kind (of --track if given; an id switch counts for both its tracks).
+
+    --next K: the K-th matching event instead, 0-based, in frame order.
+
+    --track alone: the track's first error event, else its first frame. Neither: the first error event.
     """
+    from immmot.errors import InputError
     from viewer import inspect as insp
 
     if web and connect is not None:
-        raise ImmmotError("give --web or --connect, not both")
+        raise InputError("give --web or --connect, not both")
     index = insp.read_index(rrd)
     target = insp.select(index, track=track, kind=event, nth=next_)
     typer.echo(insp.describe(target))
     if blueprint_out is not None:
         insp.save_blueprint(index, target, blueprint_out)
         typer.echo(f"wrote {blueprint_out} (blueprint of application {index.application_id!r}; open it with the "
-                   f"recording: `rerun {rrd} {blueprint_out}`; its time panel holds the cursor at frame {target.frame})")
+                   f"recording: `rerun {rrd} {blueprint_out}`; its time panel holds the cursor at frame "
+                   f"{target.frame})")
         return
     raise typer.Exit(insp.show(index, target, web=web, connect=connect, web_port=web_port, data_port=data_port,
                                open_browser=not no_browser, out=typer.echo))

@@ -1,9 +1,11 @@
 """``immmot inspect`` and ``immmot explain``: the frame and event chosen from a recording's error
 index, the inspector blueprint, the story printed, the error lines, and the page in a real browser.
 
-Most tests run on a small recording written here to the documented tree of
-:mod:`viewer.entities` (an error index whose every row is known); one recording made by
-:class:`viewer.logger.RerunSink` on one synthetic scene checks that the two agree.
+Two kinds of recording: one written here to the documented tree of :mod:`viewer.entities`
+with an error index whose every row is chosen (exact expectations, every error line), and
+one made by :class:`viewer.logger.RerunSink` on a 10-second synthetic scene (the real
+index read back, the selection rules on it, the blueprint's entities present in it, and the
+page in Chromium).
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ def _position(track: int, frame: int) -> tuple[float, float]:
 
 
 def write_recording(path: Path, *, errors: list[tuple] | None = None, lives: dict[int, tuple[int, int]] = LIVES,
-                    stories: bool = True, error_index: bool = True, gt_series: bool = False) -> Path:
+                    stories: bool = True, error_index: bool = True, gt_series: bool = False,
+                    without: frozenset[tuple[int, str]] = frozenset()) -> Path:
     """A small recording in the documented tree: ego, 3D track boxes, per-track series and stories, errors."""
     rec = rr.RecordingStream("immmot", recording_id=path.stem)
     rec.save(str(path))
@@ -81,6 +84,8 @@ def write_recording(path: Path, *, errors: list[tuple] | None = None, lives: dic
         if gt_series:  # a centre distance to ground truth per track: not in the documented tree
             series.append(("gt", ("distance to ground truth (m)",), rng.uniform(0.1, 1.5, (n, 1))))
         for leaf, names, vals in series:
+            if (t, leaf) in without:  # e.g. no DW score (a count-based lifecycle), no log-likelihood yet
+                continue
             entity = f"{E.track_path(t)}/{leaf}"
             rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
             rec.send_columns(entity, indexes=idx, columns=rr.Scalars.columns(scalars=vals))
@@ -127,6 +132,107 @@ def test_error_index_reads_back_in_frame_order(index) -> None:
         assert index.track_frames(t) == span
     assert set(index.stories) == set(LIVES)
     assert index.ego[10] == (20.0, 0.0, 0.5)
+
+
+# ----------------------------------------------------------------------------- a recording made by the tracker
+
+
+@pytest.fixture(scope="module")
+def real(tmp_path_factory) -> tuple[Path, I.RecordingIndex]:
+    """A 10-second scene of the demo world, tracked and recorded by RerunSink (no LiDAR points)."""
+    from immmot.config import load_tracker_config
+    from immmot.data.nuscenes_reader import iter_frames
+    from immmot.data.results_io import load_detections
+    from immmot.run import run_tracker
+    from immmot.synth.pipeline import VAL_SPLIT, generate, load_synth_config
+    from viewer.logger import RerunSink
+
+    root = tmp_path_factory.mktemp("inspect_real")
+    cfg = load_synth_config(ROOT / "configs" / "synth_demo.yaml", ["world.n_scenes=1", "world.scene_duration_s=10"])
+    g = generate(cfg, root / "world")
+    dets, _ = load_detections(g.detections_path)
+    frames = list(iter_frames(g.root, cfg.version, VAL_SPLIT, dets))
+    path = root / "run.rrd"
+    run_tracker(frames, load_tracker_config(ROOT / "configs" / "imm_mot_nuscenes.yaml"),
+                [RerunSink(path, points="none")])
+    return path, I.read_index(path)
+
+
+def _raw_errors(path: Path) -> list[tuple]:
+    """The error index's rows as the file holds them: (frame, *ERROR_FIELDS), read column by column."""
+    rows = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for c in RrdReader(path).stream().filter(content="/" + E.ERRORS, is_static=False).to_chunks():
+            b = c.to_record_batch()
+            cols = [b.column(E.TIMELINE_FRAME).to_pylist()] + [[v[0] for v in b.column(f).to_pylist()]
+                                                               for f in E.ERROR_FIELDS]
+            rows += list(zip(*cols))
+    return rows
+
+
+def _plotted_switches(index: I.RecordingIndex) -> list[I.ErrorEvent]:
+    return [e for e in index.errors if e.kind == "idsw" and {e.track, e.other_track} <= set(index.track_paths)]
+
+
+def test_real_error_index_reads_back_as_written(real) -> None:
+    path, index = real
+    raw = sorted(_raw_errors(path), key=lambda r: r[0])
+    got = [(e.frame, e.kind, e.track, e.other_track, e.gt, e.last_frame, e.x, e.y, e.scene) for e in index.errors]
+    assert got == [tuple(r) for r in raw] and len(got) > 20
+    assert {e.kind for e in index.errors} == set(E.ERROR_KINDS)
+    assert all(e.text and e.level in ("WARN", "ERROR") for e in index.errors)
+    assert index.application_id == "immmot" and index.frame_rate == 2.0
+    assert all(p == E.track_path(t) for t, p in index.track_paths.items())
+    assert set(index.stories) == set(index.track_paths)
+
+
+def test_real_selection_follows_the_rules(real) -> None:
+    _, index = real
+    switches = [e for e in index.errors if e.kind == "idsw"]
+    assert len(switches) >= 3
+    for k, ev in enumerate(switches):
+        t = I.select(index, kind="idsw", nth=k)
+        assert (t.frame, t.track, t.other_track, t.event) == (ev.frame, ev.track, ev.other_track, ev)
+    ev = _plotted_switches(index)[0]
+    mine = [e for e in index.errors if e.track == ev.track or (e.kind == "idsw" and e.other_track == ev.track)]
+    assert I.select(index, track=ev.track).event == mine[0]
+    with pytest.raises(InputError, match=f"--next {len(switches)}: there are {len(switches)} idsw events"):
+        I.select(index, kind="idsw", nth=len(switches))
+    quiet = [t for t in index.track_paths if not index.events_of(t)]
+    if quiet:
+        t = I.select(index, track=quiet[0])
+        assert t.event is None and t.frame == index.track_frames(quiet[0])[0]
+
+
+def test_real_blueprint_names_entities_the_recording_has(real, tmp_path) -> None:
+    path, index = real
+    ev = _plotted_switches(index)[0]
+    target = I.select(index, track=ev.track)
+    views = _views(_blueprint_rows(I.save_blueprint(index, target, tmp_path / "real.rbl")))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        present = {c.entity_path for c in RrdReader(path).stream()}
+    per_track = {v["origin"]: n for n, v in views.items() if v["class"] in ("TimeSeries", "TextDocument")}
+    assert {o.rsplit("/", 2)[1] for o in per_track} == {f"{t:06d}" for t in (ev.other_track, ev.track)}
+    assert {f"/{E.track_path(t)}/story" for t in (ev.other_track, ev.track)} <= set(per_track)
+    for origin, name in per_track.items():  # what the recording lacks is said in the title
+        assert (origin in present) != name.endswith("(not recorded)"), (origin, name)
+    (world,) = [v for v in views.values() if v["class"] == "3D"]
+    eye = world["props"]["EyeControls3D"]
+    assert eye["EyeControls3D:look_target"][0][:2] == pytest.approx([ev.x, ev.y], abs=1e-3)
+
+
+def test_real_explain_prints_the_recorded_story(real) -> None:
+    from viewer.story import markdown_to_text
+
+    path, index = real
+    ev = _plotted_switches(index)[0]
+    r = CliRunner().invoke(app, ["explain", str(path), "--track", str(ev.track)])
+    assert r.exit_code == 0, r.output
+    assert r.output.startswith(markdown_to_text(index.stories[ev.track]).rstrip())
+    assert f"Track {ev.track} (" in r.output and "**" not in r.output
+    assert f"frame {ev.frame}  idsw" in r.output and ev.text in r.output
 
 
 def _select(index: I.RecordingIndex, **kw) -> tuple[int, int | None, int | None, str | None]:
@@ -245,7 +351,8 @@ def idsw_blueprint(index, tmp_path_factory) -> tuple[I.Target, dict[str, dict[st
 def test_blueprint_views_name_only_the_tracks_entities(idsw_blueprint) -> None:
     _, views, _ = idsw_blueprint
     per_track = {n: v for n, v in views.items() if v["class"] in ("TimeSeries", "TextDocument")}
-    expected = {f"/{E.track_path(t)}/{leaf}" for t in (12, 40) for leaf in ("imm", "dw", "det_score", "loglik", "story")}
+    leaves = ("imm", "dw", "det_score", "loglik", "story")
+    expected = {f"/{E.track_path(t)}/{leaf}" for t in (12, 40) for leaf in leaves}
     assert {v["origin"] for v in per_track.values()} == expected
     for name, v in per_track.items():
         assert v["query"] == ["+ $origin"], (name, v["query"])  # exactly the entity, no children, no others
@@ -255,6 +362,15 @@ def test_blueprint_views_name_only_the_tracks_entities(idsw_blueprint) -> None:
     (log,) = [v for v in views.values() if v["class"] == "TextLog"]
     assert log["query"] == [f"+ /{E.ERRORS}", f"+ /{E.EVENTS}"]
     assert len(views) == 12
+
+
+def test_series_a_track_lacks_get_no_view_alone_and_an_empty_one_beside_the_other(tmp_path) -> None:
+    index = I.read_index(write_recording(tmp_path / "some.rrd", without=frozenset({(7, "dw"), (12, "loglik")})))
+    alone = _views(_blueprint_rows(I.save_blueprint(index, I.select(index, track=7), tmp_path / "a.rbl")))
+    assert {v["origin"] for v in alone.values() if v["class"] == "TimeSeries"} == {
+        f"/{E.track_path(7)}/{leaf}" for leaf in ("imm", "det_score", "loglik")}
+    pair = _views(_blueprint_rows(I.save_blueprint(index, I.select(index, track=40), tmp_path / "p.rbl")))
+    assert "12: log-likelihood (not recorded)" in pair and "40: log-likelihood" in pair
 
 
 def test_a_distance_to_ground_truth_series_gets_its_view_when_recorded(tmp_path) -> None:
@@ -383,6 +499,20 @@ def test_connect_drives_the_viewer_at_that_url(index, rec, monkeypatch) -> None:
     assert "frame 50" in lines[-1]
 
 
+def test_with_a_display_a_new_native_viewer_is_spawned_and_driven(index, rec, monkeypatch) -> None:
+    import viewer.app
+
+    monkeypatch.setenv("DISPLAY", ":0")
+    monkeypatch.setattr(viewer.app, "serve_web", lambda *a, **k: pytest.fail("served instead of spawning"))
+    made: list[str | None] = []
+    client = FakeClient()
+    lines: list[str] = []
+    code = I.show(index, I.select(index, kind="fp"), out=lines.append,
+                  client_factory=lambda url: made.append(url) or client)
+    assert code == 0 and made == [None]  # no URL: spawn one
+    assert client.calls[-1][:3] == ("set_time", "frame", 12) and "a new viewer" in lines[-1]
+
+
 def test_without_a_display_the_web_viewer_serves_recording_and_blueprint(index, rec, monkeypatch) -> None:
     import viewer.app
 
@@ -437,9 +567,12 @@ def test_inspect_errors_are_one_line_naming_the_recording(rec, args, words) -> N
         assert str(rec) in line
 
 
-def test_inspect_of_a_missing_file_or_a_folder(tmp_path) -> None:
+def test_inspect_of_a_missing_file_a_folder_or_not_a_recording(tmp_path) -> None:
     assert "no such recording" in _one_line_error(CliRunner().invoke(app, ["inspect", str(tmp_path / "x.rrd")]))
     assert "a folder" in _one_line_error(CliRunner().invoke(app, ["inspect", str(tmp_path)]))
+    (tmp_path / "text.rrd").write_text("not a recording\n")
+    line = _one_line_error(CliRunner().invoke(app, ["explain", str(tmp_path / "text.rrd"), "--track", "1"]))
+    assert "text.rrd: not a Rerun recording" in line
 
 
 def test_explain_prints_the_story_as_plain_text_and_the_error_events(rec) -> None:
@@ -491,44 +624,52 @@ def _read_until(lines: "queue.Queue[str | None]", pattern: str, seen: list[str],
 
 # Where the views of an id switch's inspector sit in the 1600x1000 page (fractions of width and
 # height): the 3D view on the left, then the track before and the track after, two plots a row.
-_COLUMNS = {12: (0.265, 0.63), 40: (0.635, 1.0)}
+_COLUMNS = ((0.265, 0.63), (0.635, 1.0))
 _ROWS = ((0.05, 0.28), (0.30, 0.53))  # IMM | DW, detection score | log-likelihood
 
 
 @pytest.mark.browser
-def test_inspector_in_chromium_opens_at_the_id_switch_with_both_tracks_plots(rec, tmp_path) -> None:
-    from browser import crop, has_content, require_browser, saturated_fraction
-    from browser import open_page
+def test_inspector_in_chromium_opens_at_the_id_switch_with_both_tracks_plots(real, tmp_path) -> None:
+    from browser import crop, has_content, open_page, require_browser, saturated_fraction
 
     require_browser()
     from viewer.app import free_port
 
+    path, index = real
+    switches = [e for e in index.errors if e.kind == "idsw"]
+    full = [k for k, e in enumerate(switches)  # both tracks with all four series: every plot cell is drawn
+            if all(index.path_of(t, leaf) in index.series for t in (e.track, e.other_track)
+                   for leaf in ("imm", "dw", "det_score", "loglik"))]
+    k = full[0]
+    ev = switches[k]
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env.update(CI="1", TMPDIR=str(tmp_path))
-    proc, lines = _start_inspect(str(rec), "--track", "40", "--web", "--no-browser", "--web-port", str(free_port()),
-                                 "--data-port", str(free_port()), env=env)
+    proc, lines = _start_inspect(str(path), "--event", "idsw", "--next", str(k), "--web", "--no-browser",
+                                 "--web-port", str(free_port()), "--data-port", str(free_port()), env=env)
     seen: list[str] = []
+    rbl = f"run-inspect-{ev.other_track}-{ev.track}.rbl"
     try:
-        assert _read_until(lines, r"^id switch at frame 26: ", seen)
+        assert _read_until(lines, rf"^id switch at frame {ev.frame}: ", seen)
         url = _read_until(lines, r"open (http://127\.0\.0\.1:\d+/\?\S+)", seen).group(1)
-        assert "run-inspect-12-40.rbl" in url and list(tmp_path.glob("immmot-inspect-*/run-inspect-12-40.rbl"))
+        assert rbl in url and list(tmp_path.glob(f"immmot-inspect-*/{rbl}"))
         with open_page(url) as page:
             page.wait_for_canvas()
             st = page.wait_until(lambda s: not s.loading and len(s.views) == 12 and s.recordings
-                                 and s.recordings[0].cursor == (E.TIMELINE_FRAME, 26))
+                                 and s.recordings[0].cursor == (E.TIMELINE_FRAME, ev.frame))
             names = {v.name for v in st.views}
-            assert {"12: IMM probabilities", "40: IMM probabilities", "12: story", "40: story"} <= names
+            for t in (ev.other_track, ev.track):
+                assert {f"{t}: IMM probabilities", f"{t}: log-likelihood", f"{t}: story"} <= names
             assert [(v.name, v.reports) for v in st.views if v.reports] == []
             shot = page.screenshot(tmp_path / "inspector.png")
             assert [m.text for m in page.messages("error")] == [] and page.page_errors == []
         world = crop(shot, 0.0, 0.05, 0.26, 0.75)
-        assert has_content(world), "the 3D view is empty"
-        for track, (left, right) in _COLUMNS.items():
+        assert has_content(world) and saturated_fraction(world) > 0.002, "the 3D view shows no coloured boxes"
+        for left, right in _COLUMNS:
             mid = (left + right) / 2
             for top, bottom in _ROWS:
                 for a, b in ((left, mid), (mid, right)):
                     cell = crop(shot, a + 0.01, top, b - 0.01, bottom)
-                    assert has_content(cell) and saturated_fraction(cell) > 0.002, (track, a, top)
+                    assert has_content(cell) and saturated_fraction(cell) > 0.002, (a, top)
     finally:
         if proc.poll() is None:
             proc.send_signal(signal.SIGTERM)

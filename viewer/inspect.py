@@ -3,29 +3,28 @@
 A recording's error index (the ``errors`` entity, see :mod:`viewer.entities`) lists every
 id switch, false-positive run, missed-object run and death of a track that had matched
 ground truth, each with its frame, tracks, ground-truth token and place. This module reads
-that index and a track's series back from a ``.rrd``, picks the frame of interest, and
-builds an *inspector blueprint* for it::
+that index, the per-track series and stories back from a ``.rrd``, picks the frame of
+interest (:func:`select`) and builds an *inspector blueprint* for it::
 
-    +------------------------------+---------------------------------------+
-    |                              | track T (an id switch: the track       |
-    |  3D world, the eye ~25 m     | before | the track after, side by side)|
-    |  from the event and ~20 m    |  IMM model probabilities              |
-    |  above it (global frame)     |  DW score and thresholds              |
-    |                              |  raw and DBSE detection scores        |
-    |                              |  log-likelihood per model             |
-    |                              |  distance to ground truth             |
-    |                              |  story                                |
-    +------------------------------+---------------------------------------+
-    |  errors and events (text log)                                        |
-    +----------------------------------------------------------------------+
+    +---------------------+---------------------------------+---------------------------------+
+    |                     | track before (an id switch)     | track after / the track         |
+    |  3D world, the eye  |  IMM probabilities | DW score   |  IMM probabilities | DW score   |
+    |  25 m from the      |  detection score | log-lik.     |  detection score | log-lik.     |
+    |  event, 20 m up     |  story                          |  story                          |
+    +---------------------+---------------------------------+---------------------------------+
+    |  errors and events (text log)                                                           |
+    +-----------------------------------------------------------------------------------------+
 
-Every per-track view names exactly one of that track's entities; the time series show
-+-``WINDOW`` frames around the time cursor, with a fixed y range whose top leaves room for
-the legend (top left), so that the legend never covers a data point.
+Every per-track view names exactly one entity of its track (``+ $origin``); a series one
+track of a pair lacks keeps its place, titled "(not recorded)". The time series show
+``WINDOW`` frames either side of the time cursor, their y range leaving room above the data
+for the legend (top left), so that the legend covers no data point.
 
-The blueprint goes to the viewer as a ``.rbl`` file next to the recording: in the web
-viewer as a second ``url=`` of the page (time set by ``#when=frame@N``), in a native viewer
-through :class:`rerun.experimental.ViewerClient` (``open`` both, then ``set_time``).
+The time cursor: a blueprint has none, and the 0.41 web viewer ignores ``#when=`` for a
+recording loaded over HTTP, so the time panel plays a loop of the one-frame selection
+[N, N + 1] fast enough that every step overshoots it: the cursor runs to N and stays there
+until the user pauses (:func:`_time_panel`). A native viewer is driven directly instead
+(:func:`drive_viewer`: ``ViewerClient.open`` recording and blueprint, then ``set_time``).
 """
 
 from __future__ import annotations
@@ -47,17 +46,14 @@ PLOT_PX = 190.0  # height of a plot's data area in a 1000-pixel-high page (three
 LEGEND_ROW_PX, LEGEND_PAD_PX = 23.0, 18.0  # the legend's height per series and its margins, measured
 KEY_FRAME_HZ = 2.0
 
-KIND_NAMES: dict[str, str] = {"idsw": "id switch", "fp": "false positive", "fn": "missed object",
-                              "death": "death"}
 # the per-track series of the inspector, in order: (entity leaf, title, unit-range series)
 TRACK_SERIES: tuple[tuple[str, str, bool], ...] = (
     ("imm", "IMM probabilities", True),
     ("dw", "DW score, thresholds", True),
     ("det_score", "detection score", True),
     ("loglik", "log-likelihood", False),
-    ("gt", "distance to GT (m)", False),
+    ("gt", "distance to GT (m)", False),  # not in the documented tree: shown when a recording has it
 )
-OPTIONAL_SERIES = frozenset({"gt"})  # not in the documented tree: shown when a recording has it
 
 
 # ----------------------------------------------------------------------------- reading a recording
@@ -140,6 +136,10 @@ def _field(batch: Any, name: str) -> str | None:
     return None
 
 
+def _or(v: Any, default: Any) -> Any:
+    return default if v is None else v
+
+
 def _first(v: Any) -> Any:
     return (v[0] if v else None) if isinstance(v, list) else v
 
@@ -150,14 +150,12 @@ def _column(batch: Any, name: str) -> list[Any]:
 
 
 def _check_path(path: str | Path) -> Path:
+    from viewer.app import check_rerun_file
+
     p = Path(path)
     if p.is_dir():
         raise InputError(f"{p}: a folder; give one recording (.rrd) of it (one per scene)")
-    if not p.is_file():
-        raise InputError(f"{p}: no such recording")
-    if p.suffix != ".rrd":
-        raise InputError(f"{p}: not a Rerun recording (.rrd)")
-    return p
+    return check_rerun_file(p)
 
 
 def read_index(path: str | Path) -> RecordingIndex:
@@ -196,15 +194,12 @@ def read_index(path: str | Path) -> RecordingIndex:
             cols = {f: _column(b, f) for f in E.ERROR_FIELDS}
             texts, levels = _column(b, "TextLog:text"), _column(b, "TextLog:level")
             for i, fr in enumerate(frames):
-                def get(name: str, default: Any, i: int = i) -> Any:
-                    v = cols[name][i]
-                    return default if v is None else v
-
-                ev = ErrorEvent(frame=int(fr), kind=str(get("kind", "")), track=int(get("track", -1)),
-                                other_track=int(get("other_track", -1)), gt=str(get("gt", "")),
-                                last_frame=int(get("last_frame", fr)), x=float(get("x", math.nan)),
-                                y=float(get("y", math.nan)), scene=str(get("scene", "")),
-                                text=str(texts[i] or ""), level=str(levels[i] or ""))
+                row = {f: cols[f][i] for f in E.ERROR_FIELDS}
+                ev = ErrorEvent(frame=int(fr), kind=str(_or(row["kind"], "")), track=int(_or(row["track"], -1)),
+                                other_track=int(_or(row["other_track"], -1)), gt=str(_or(row["gt"], "")),
+                                last_frame=int(_or(row["last_frame"], fr)), x=float(_or(row["x"], math.nan)),
+                                y=float(_or(row["y"], math.nan)), scene=str(_or(row["scene"], "")),
+                                text=str(_or(texts[i], "")), level=str(_or(levels[i], "")))
                 errors.append((ev.frame, n * 1_000_000 + i, ev))
         elif entity == E.EGO:
             col = _field(b, "Transform3D:translation")
@@ -408,12 +403,13 @@ def describe(target: Target) -> str:
         what = f"{ev.kind} at {ev.frames}: track {ev.track}"
     if ev.scene:
         what += f" (scene {ev.scene})"
-    if target.other_track is not None:
-        showing = f"showing track {t}, and track {target.other_track} beside it"
-    elif t is not None:
-        showing = f"showing track {t}"
+    shown = target.tracks
+    if len(shown) == 2:
+        showing = f"showing track {shown[1]}, and track {shown[0]} beside it"
+    elif shown:
+        showing = f"showing track {shown[0]}"
     else:
-        showing = f"showing frame {target.frame} at the object"
+        showing = f"showing frame {target.frame} at the {'object' if ev.kind == 'fn' else 'place'}"
     showing += missing
     if target.matching > 1:
         last = target.ordinal == target.matching - 1
@@ -451,16 +447,22 @@ def _series_view(index: RecordingIndex, track: int, leaf: str, title: str, unit:
     window = rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.cursor_relative(seq=-WINDOW),
                                                   end=rrb.TimeRangeBoundary.cursor_relative(seq=WINDOW)),
                           link="Independent")
+    missing = "" if entity in index.series else " (not recorded)"
     return rrb.TimeSeriesView(
-        origin="/" + entity, contents=["+ $origin"], name=f"{track}: {title}", axis_x=window,
+        origin="/" + entity, contents=["+ $origin"], name=f"{track}: {title}{missing}", axis_x=window,
         axis_y=rrb.ScalarAxis(range=yr, zoom_lock=False) if yr else None,
         plot_legend=rrb.PlotLegend(corner="LeftTop", visible=True))
 
 
-def _track_block(index: RecordingIndex, track: int, rrb: Any, rr: Any) -> Any:
+def shown_series(index: RecordingIndex, tracks: Sequence[int]) -> list[tuple[str, str, bool]]:
+    """The series of :data:`TRACK_SERIES` that any of ``tracks`` has (the same rows for each, side by side)."""
+    return [s for s in TRACK_SERIES if any(index.path_of(t, s[0]) in index.series for t in tracks)]
+
+
+def _track_block(index: RecordingIndex, track: int, series: Sequence[tuple[str, str, bool]], rrb: Any,
+                 rr: Any) -> Any:
     """One track's series and its story, two views a row."""
-    views = [_series_view(index, track, leaf, title, unit, rrb, rr) for leaf, title, unit in TRACK_SERIES
-             if leaf not in OPTIONAL_SERIES or index.path_of(track, leaf) in index.series]
+    views = [_series_view(index, track, leaf, title, unit, rrb, rr) for leaf, title, unit in series]
     views.append(rrb.TextDocumentView(origin="/" + index.path_of(track, "story"), contents=["+ $origin"],
                                       name=f"{track}: story"))
     rows = [rrb.Horizontal(*views[i:i + 2]) for i in range(0, len(views), 2)]
@@ -493,7 +495,8 @@ def inspector_blueprint(index: RecordingIndex, target: Target) -> Any:
 
     world = rrb.Spatial3DView(origin="/" + E.WORLD, name="3D world (global frame)", eye_controls=eye,
                               overrides={"/" + p: rrb.EntityBehavior(visible=False) for p in HIDDEN_BY_DEFAULT})
-    columns = [_track_block(index, t, rrb, rr) for t in target.tracks]
+    series = shown_series(index, target.tracks)
+    columns = [_track_block(index, t, series, rrb, rr) for t in target.tracks]
     right = columns[0] if len(columns) == 1 else rrb.Horizontal(*columns, name="before | after")
     logs = rrb.TextLogView(origin="/", contents=[f"+ /{E.ERRORS}", f"+ /{E.EVENTS}"], name="errors and events")
     top = rrb.Horizontal(world, right, column_shares=[1.0, 1.4 * len(columns)]) if columns else world
