@@ -38,6 +38,7 @@ from immmot.synth.pipeline import VAL_SPLIT, generate, load_synth_config  # noqa
 from viewer import entities as E  # noqa: E402
 from viewer.app import WebServer, rerun_binary, view  # noqa: E402
 from viewer.gt_match import GT_FN, GT_IDSW, GT_TP, GTMatcher  # noqa: E402
+from viewer._common import series_file  # noqa: E402
 from viewer.logger import RerunSink  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,10 +83,12 @@ def recorded(world):
 
 @functools.lru_cache(maxsize=16)
 def _all_chunks(path: str, mtime_ns: int, static: bool) -> tuple:
-    """Every (static or temporal) chunk of a file: one RrdReader pass, then filtered in Python."""
+    """Every (static or temporal) chunk of a recording and of its per-track file beside it (the
+    same recording): one RrdReader pass each, then filtered in Python."""
+    files = [path] + [str(f) for f in [series_file(path)] if f.is_file()]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # files without a footer (live --save) warn "legacy format"
-        return tuple(RrdReader(path).stream().filter(is_static=static).to_chunks())
+        return tuple(c for f in files for c in RrdReader(f).stream().filter(is_static=static).to_chunks())
 
 
 def _chunks(path: Path, entity: str, static: bool = False) -> list:
@@ -108,10 +111,11 @@ def _verify(path: Path) -> subprocess.CompletedProcess:
                           env={**os.environ, "CI": "1"})
 
 
-def _entities(path: Path) -> set[str]:
+def _entities(path: Path, *, with_series: bool = True) -> set[str]:
+    files = [path] + [f for f in [series_file(path)] if with_series and f.is_file()]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return {c.entity_path for c in RrdReader(path).stream()}
+        return {c.entity_path for f in files for c in RrdReader(f).stream()}
 
 
 # ----------------------------------------------------------------------------- the recording's content
@@ -121,8 +125,21 @@ def test_missing_folder_is_created_and_rrd_verify_accepts_it(recorded):
     path, reports, sink = recorded
     assert path.is_file() and path.stat().st_size > 0
     assert sink.frames_logged == len(reports) == 40
-    res = _verify(path)
-    assert res.returncode == 0, res.stdout + res.stderr
+    for f in (path, series_file(path)):
+        res = _verify(f)
+        assert res.returncode == 0, res.stdout + res.stderr
+    assert sink.files == [path] and sink.series_files == [series_file(path)]
+
+
+def test_per_track_entities_are_in_their_own_file_of_the_same_recording(recorded):
+    """The recording loads without the thousands of one-track entities; the file beside it holds
+    them under the same application and recording id, so a viewer given both merges them."""
+    path, _, _ = recorded
+    main, side = _entities(path, with_series=False), {c.entity_path for c in RrdReader(series_file(path)).stream()}
+    assert not any(p.startswith("/tracks/") for p in main)
+    assert side and all(p.startswith("/tracks/") for p in side - {"/__properties"})
+    (a,), (b,) = RrdReader(path).recordings(), RrdReader(series_file(path)).recordings()
+    assert (a.application_id, a.recording_id) == (b.application_id, b.recording_id)
 
 
 def test_documented_entity_paths_exist(recorded):
@@ -706,7 +723,7 @@ def test_per_scene_writes_one_verified_recording_per_scene(world, tmp_path):
     run_tracker(three, load_tracker_config(TRACKER_CFG), [keep, sink])
     names = [three[0].scene, "second", "third"]
     assert [f.name for f in sink.files] == [f"{n}.rrd" for n in names]
-    assert sorted(p.name for p in folder.iterdir()) == sorted(f"{n}.rrd" for n in names)
+    assert sorted(p.name for p in folder.iterdir()) == sorted(f"{n}{x}" for n in names for x in (".rrd", ".tracks.rrd"))
     for k, f in enumerate(sink.files):
         res = _verify(f)
         assert res.returncode == 0, res.stdout + res.stderr

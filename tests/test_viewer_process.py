@@ -217,7 +217,8 @@ def test_ctrl_c_to_the_process_group_leaves_valid_files_with_every_frame(world, 
     assert proc.returncode == 130, err
     n = int([ln for ln in rest.splitlines() if ln.startswith("interrupted after")][0].split()[2])
     assert seen <= n < 36
-    files = sorted(out.iterdir(), key=lambda p: p.stat().st_mtime_ns) if per_scene else [out]
+    files = sorted((f for f in out.iterdir() if not f.name.endswith(".tracks.rrd")), key=lambda p: p.stat().st_mtime_ns) \
+        if per_scene else [out]
     frames: list[int] = []
     for f in files:
         res = _verify(f)

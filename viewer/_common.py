@@ -18,6 +18,22 @@ KEY_FRAME_HZ = 2.0  # nuScenes key frames: the default playback rate (KITTI and 
 POINT_MODES = ("voxel", "full", "none")
 
 
+SERIES_SUFFIX = ".tracks.rrd"
+
+
+def series_file(recording: str | Path) -> Path:
+    """``run.rrd`` -> ``run.tracks.rrd``: the file of the per-track series and stories.
+
+    Thousands of one-track entities are most of the cost of loading a recording in the viewer
+    (each is a chunk of its own), and only the inspector shows them; kept beside the recording
+    with the same recording id, they load only when asked for (``immmot inspect``, or both
+    files given to the viewer, which merges them into one recording).
+    """
+    p = Path(recording)
+    stem = p.name[:-len(".rrd")] if p.name.endswith(".rrd") else p.name
+    return p.with_name(stem + SERIES_SUFFIX)
+
+
 def point_mode(points: bool | str | None) -> str:
     """``True`` / ``"voxel"``: decimated for display; ``"full"``: every point; ``False`` / ``"none"``: none."""
     if points is True:

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
 from immmot.errors import InputError
+from viewer._common import SERIES_SUFFIX
 
 LOCALHOST = "127.0.0.1"
 DEFAULT_WEB_PORT = 9090
@@ -107,11 +108,13 @@ def _why_not_rerun(head: bytes) -> str:
 
 def recordings_of(path: str | os.PathLike) -> list[Path]:
     """The recordings a path names: a ``.rrd`` file, or every ``.rrd`` of a folder (the
-    one-recording-per-scene layout of ``--rrd-per-scene``), sorted by name; each one checked
-    to be a Rerun file."""
+    one-recording-per-scene layout of ``--rrd-per-scene``), sorted by name, without the per-track
+    files beside them (``<name>.tracks.rrd``: the inspector loads those); each one checked to
+    be a Rerun file."""
     p = Path(path)
     if p.is_dir():
-        files = sorted(f for f in p.iterdir() if f.suffix == ".rrd" and f.is_file())
+        files = sorted(f for f in p.iterdir() if f.suffix == ".rrd" and f.is_file()
+                       and not f.name.endswith(SERIES_SUFFIX))
         if not files:
             raise InputError(f"{p}: folder holds no recordings (.rrd)")
         return [check_rerun_file(f) for f in files]

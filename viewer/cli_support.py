@@ -57,7 +57,9 @@ def recording_summary(sink) -> str:
     """One line for the CLI after a run: what was written and how to open it."""
     parts = []
     if sink.path is not None:
-        size = sum(f.stat().st_size for f in sink.files if f.exists())
+        from viewer._common import series_file
+
+        size = sum(f.stat().st_size for g in sink.files for f in (g, series_file(g)) if f.exists())
         what = (f"{sink.path}/ ({len(sink.files)} recordings, one per scene" if sink.per_scene
                 else f"{sink.path} ({sink.frames_logged} frames")
         n = max(sink.frames_logged, 1)

@@ -66,13 +66,14 @@ from viewer import style as S
 from viewer._common import reserve_file as _reserve_file
 from viewer._common import reserve_folder as _reserve_folder
 from viewer._common import safe_name as _safe_name
-from viewer._common import KEY_FRAME_HZ, point_mode
+from viewer._common import KEY_FRAME_HZ, point_mode, series_file
 from viewer._common import sigint_deferred as _sigint_deferred
 from viewer.blueprint import default_blueprint
 from viewer.gt_match import GT_FN, GT_IDSW, GT_TP, GTMatch, GTMatcher
 from viewer.story import TrackLife, runs_of, story_markdown
 
 DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
+
 _F32 = np.float32
 VOXEL_GROUND_M = 3.0  # grid of the ground points kept for display
 VOXEL_BAND_M = 0.3  # grid of the points at object height: where detections and tracks are judged
@@ -595,6 +596,7 @@ class RerunSink:
 
         self.per_scene = bool(per_scene)
         self.files: list[Path] = []  # the recordings written (one, or one per scene)
+        self.series_files: list[Path] = []  # their per-track files (``series_file``), written beside them
         self._app_id, self._footer = app_id, footer
         self._bp = default_blueprint(self.model_names, frame_rate=self.frame_rate)
         if self.path is not None and self.per_scene:
@@ -603,6 +605,9 @@ class RerunSink:
             _reserve_file(self.path, force)  # .rrd, no overwrite without force, folders created
 
         self.rec: rr.RecordingStream | None = None
+        self.series_rec: rr.RecordingStream | None = None
+        if self.path is not None and not self.per_scene and self.connect is None:
+            _reserve_file(series_file(self.path), force)
         if self.per_scene:
             return  # a stream per scene, opened by its first frame
         self.recording_id = str(uuid.uuid4())
@@ -618,7 +623,19 @@ class RerunSink:
                                default_blueprint=bp)
             self.files.append(self.path)
         self.rec.send_recording_name(recording_name or (self.path.stem if self.path is not None else "immmot live"))
+        self._open_series_file(self.path)
         self._log_static()
+
+    def _open_series_file(self, main: Path | None) -> None:
+        """The per-track entities' file beside ``main`` (same application and recording id, so a
+        viewer given both merges them into one recording); live streaming only: the main stream."""
+        self.series_rec = self.rec
+        if main is None or self.connect is not None:
+            return
+        side = series_file(main)
+        self.series_rec = rr.RecordingStream(self._app_id, recording_id=self.recording_id)
+        self.series_rec.save(side, write_footer=self._footer)
+        self.series_files.append(side)
 
     # ------------------------------------------------------------------ static content
 
@@ -720,16 +737,17 @@ class RerunSink:
                 self.seconds += time.perf_counter() - t0
 
     def _close_stream(self) -> None:
-        """Flush and close the current stream (the file gets its footer)."""
-        rec, self.rec = self.rec, None
-        if rec is None:
-            return
-        try:
-            rec.flush(timeout_sec=5.0 if self.connect else 1e38)
-        except Exception as exc:  # a live viewer that went away must not cost the file
-            warnings.warn(f"Rerun flush did not complete: {exc}", stacklevel=2)
-        finally:
-            rec.disconnect()
+        """Flush and close the current streams (the files get their footers)."""
+        rec, side, self.rec, self.series_rec = self.rec, self.series_rec, None, None
+        for r in ([rec] if side is None or side is rec else [rec, side]):
+            if r is None:
+                continue
+            try:
+                r.flush(timeout_sec=5.0 if self.connect else 1e38)
+            except Exception as exc:  # a live viewer that went away must not cost the file
+                warnings.warn(f"Rerun flush did not complete: {exc}", stacklevel=2)
+            finally:
+                r.disconnect()
 
     def _open_scene_file(self, scene: str) -> None:
         """per_scene: close the previous scene's recording and start ``<folder>/<scene>.rrd``."""
@@ -745,6 +763,7 @@ class RerunSink:
         self.rec.save(path, default_blueprint=self._bp, write_footer=self._footer)
         self.rec.send_recording_name(scene)
         self.files.append(path)
+        self._open_series_file(path)
         self._scenes_seen = []
         self._log_static()
 
@@ -1043,8 +1062,8 @@ class _SceneEnd:
                 gt=t["gt_inst"][a:b].tolist(), events=scene.events.get(tid, []),
                 died=None if died is None else (died[0], died[1]), id_switches=switches.get(tid, []),
                 thresholds=sink._thresholds.get(cname))
-            sink.rec.log(E.track_story(tid), rr.TextDocument(story_markdown(life), media_type=rr.MediaType.MARKDOWN),
-                         static=True)
+            sink.series_rec.log(E.track_story(tid), rr.TextDocument(story_markdown(life),
+                                                                     media_type=rr.MediaType.MARKDOWN), static=True)
 
     # ------------------------------------------------------------------ the error index
 
@@ -1174,7 +1193,7 @@ class _SceneSeries:
         ids = self.ids[rows]
         starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
         ends = np.r_[starts[1:], len(ids)]
-        send = self.sink.rec.send_columns
+        send = self.sink.series_rec.send_columns
         for a, b, tid in zip(starts.tolist(), ends.tolist(), ids[starts].tolist()):
             send(path_of(tid), indexes=[t.slice(a, b - a) for t in times], columns=[c.slice(a, b - a) for c in cols])
         self.sent.append((kind, ids, rows, vals, names, colors, points))

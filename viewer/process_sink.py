@@ -56,7 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from immmot.state import MODEL_NAMES
-from viewer._common import KEY_FRAME_HZ, point_mode, reserve_file, reserve_folder, safe_name, sigint_deferred
+from viewer._common import KEY_FRAME_HZ, point_mode, reserve_file, reserve_folder, safe_name, series_file, sigint_deferred
 
 PRELOAD = ["viewer._writer_boot"]
 CLOSING_AT_ONCE = 2  # writers still finishing their file while the next scene's runs
@@ -376,6 +376,7 @@ class RecordingProcess:
             self.files: list[Path] = []
         else:
             reserve_file(self.path, force)
+            reserve_file(series_file(self.path), force)
             self.files = [self.path]
         self.seconds = 0.0
         self.writer_stats: list[dict] = []
