@@ -57,10 +57,19 @@ def _position(track: int, frame: int) -> tuple[float, float]:
 
 def write_recording(path: Path, *, errors: list[tuple] | None = None, lives: dict[int, tuple[int, int]] = LIVES,
                     stories: bool = True, error_index: bool = True, gt_series: bool = False,
-                    without: frozenset[tuple[int, str]] = frozenset()) -> Path:
-    """A small recording in the documented tree: ego, 3D track boxes, per-track series and stories, errors."""
+                    without: frozenset[tuple[int, str]] = frozenset(), split: bool = False) -> Path:
+    """A small recording in the documented tree: ego, 3D track boxes, per-track series and stories, errors.
+
+    ``split``: the per-track entities in the recording's per-track file beside it (same recording id).
+    """
     rec = rr.RecordingStream("immmot", recording_id=path.stem)
     rec.save(str(path))
+    side = rec
+    if split:
+        from viewer._common import series_file
+
+        side = rr.RecordingStream("immmot", recording_id=path.stem)
+        side.save(str(series_file(path)))
     frames = list(range(FRAMES))
     rec.log(E.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.send_columns(E.EGO, indexes=[rr.TimeColumn(E.TIMELINE_FRAME, sequence=frames)],
@@ -87,10 +96,10 @@ def write_recording(path: Path, *, errors: list[tuple] | None = None, lives: dic
             if (t, leaf) in without:  # e.g. no DW score (a count-based lifecycle), no log-likelihood yet
                 continue
             entity = f"{E.track_path(t)}/{leaf}"
-            rec.log(entity, rr.SeriesLines(names=list(names)), static=True)
-            rec.send_columns(entity, indexes=idx, columns=rr.Scalars.columns(scalars=vals))
+            side.log(entity, rr.SeriesLines(names=list(names)), static=True)
+            side.send_columns(entity, indexes=idx, columns=rr.Scalars.columns(scalars=vals))
         if stories:
-            rec.log(E.track_story(t), rr.TextDocument(
+            side.log(E.track_story(t), rr.TextDocument(
                 f"# Track {t} (car), scene scene-a\n\n* **Born** at frame {a}.\n* **Died** at frame {b}: `dw` "
                 f"score below the threshold.\n", media_type=rr.MediaType.MARKDOWN), static=True)
     rec.send_columns(E.EVENTS, indexes=[rr.TimeColumn(E.TIMELINE_FRAME, sequence=[a for a, _ in lives.values()])],
@@ -105,8 +114,9 @@ def write_recording(path: Path, *, errors: list[tuple] | None = None, lives: dic
             *rr.AnyValues.columns(**{name: list(col) for name, col in zip(E.ERROR_FIELDS, cols[1:])})])
     elif error_index:  # an empty index: the entity exists (static), no rows
         rec.log(E.ERRORS, rr.TextLog("no error events"), static=True)
-    rec.flush()
-    rec.disconnect()
+    for r in {id(rec): rec, id(side): side}.values():
+        r.flush()
+        r.disconnect()
     return path
 
 
@@ -132,6 +142,16 @@ def test_error_index_reads_back_in_frame_order(index) -> None:
         assert index.track_frames(t) == span
     assert set(index.stories) == set(LIVES)
     assert index.ego[10] == (20.0, 0.0, 0.5)
+
+
+def test_a_recording_in_two_files_reads_as_one(tmp_path, index) -> None:
+    from viewer._common import series_file
+
+    path = write_recording(tmp_path / "split.rrd", split=True)
+    both = I.read_index(path)
+    assert both.files == (path, series_file(path)) and both.series_files == (series_file(path),)
+    assert both.errors == index.errors and set(both.series) == set(index.series) and both.stories == index.stories
+    assert I.select(both, track=40).tracks == (12, 40)
 
 
 # ----------------------------------------------------------------------------- a recording made by the tracker
@@ -212,7 +232,7 @@ def test_real_blueprint_names_entities_the_recording_has(real, tmp_path) -> None
     views = _views(_blueprint_rows(I.save_blueprint(index, target, tmp_path / "real.rbl")))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        present = {c.entity_path for c in RrdReader(path).stream()}
+        present = {c.entity_path for f in index.files for c in RrdReader(f).stream()}
     per_track = {v["origin"]: n for n, v in views.items() if v["class"] in ("TimeSeries", "TextDocument")}
     assert {o.rsplit("/", 2)[1] for o in per_track} == {f"{t:06d}" for t in (ev.other_track, ev.track)}
     assert {f"/{E.track_path(t)}/story" for t in (ev.other_track, ev.track)} <= set(per_track)
@@ -474,6 +494,18 @@ def test_native_viewer_opens_recording_and_blueprint_then_sets_the_time(index, r
     assert [c[0] for c in client.calls].count("get_state") == 2
 
 
+def test_native_viewer_opens_every_file_of_a_split_recording(tmp_path) -> None:
+    from viewer._common import series_file
+
+    index = I.read_index(write_recording(tmp_path / "split.rrd", split=True))
+    target = I.select(index, kind="fp")
+    rbl = I.save_blueprint(index, target, tmp_path / "s.rbl")
+    client = FakeClient()
+    assert I.drive_viewer(client, index.files, rbl, target.frame)
+    assert client.calls[0] == ("open", [str((tmp_path / "split.rrd").resolve()),
+                                        str(series_file(tmp_path / "split.rrd").resolve()), str(rbl.resolve())])
+
+
 def test_connect_drives_the_viewer_at_that_url(index, rec, monkeypatch) -> None:
     import socket
 
@@ -511,6 +543,21 @@ def test_with_a_display_a_new_native_viewer_is_spawned_and_driven(index, rec, mo
                   client_factory=lambda url: made.append(url) or client)
     assert code == 0 and made == [None]  # no URL: spawn one
     assert client.calls[-1][:3] == ("set_time", "frame", 12) and "a new viewer" in lines[-1]
+
+
+def test_the_web_viewer_gets_every_file_of_a_split_recording_once(tmp_path, monkeypatch) -> None:
+    import viewer.app
+    from viewer._common import series_file
+
+    path = write_recording(tmp_path / "split.rrd", split=True)
+    index = I.read_index(path)
+    got: dict = {}
+    monkeypatch.setattr(viewer.app, "serve_web", lambda p, **kw: got.update(kw, path=p) or 0)
+    assert I.show(index, I.select(index, kind="fp"), web=True, open_browser=False) == 0
+    served = [f.resolve() for f in viewer.app.recordings_of(got["path"])] + [Path(f).resolve()
+                                                                           for f in got["extra_files"]]
+    names = [f.name for f in served]
+    assert sorted(names) == sorted(["split.rrd", series_file(path).name, "split-inspect-7.rbl"])
 
 
 def test_without_a_display_the_web_viewer_serves_recording_and_blueprint(index, rec, monkeypatch) -> None:

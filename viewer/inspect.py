@@ -3,8 +3,10 @@
 A recording's error index (the ``errors`` entity, see :mod:`viewer.entities`) lists every
 id switch, false-positive run, missed-object run and death of a track that had matched
 ground truth, each with its frame, tracks, ground-truth token and place. This module reads
-that index, the per-track series and stories back from a ``.rrd``, picks the frame of
-interest (:func:`select`) and builds an *inspector blueprint* for it::
+that index, the per-track series and stories back from a ``.rrd`` (and from its per-track
+file ``<name>.tracks.rrd`` when the recording was written in two: one recording id, which
+every viewer given both files merges), picks the frame of interest (:func:`select`) and
+builds an *inspector blueprint* for it::
 
     +---------------------+---------------------------------+---------------------------------+
     |                     | track before (an id switch)     | track after / the track         |
@@ -109,6 +111,12 @@ class RecordingIndex:
     stories: dict[int, str]
     ego: dict[int, tuple[float, float, float]]  # frame -> ego translation (global frame)
     frame_rate: float = KEY_FRAME_HZ  # frames per second of the source (from the ``time`` timeline)
+    files: tuple[Path, ...] = ()  # the recording, then its per-track file if it has one
+
+    @property
+    def series_files(self) -> tuple[Path, ...]:
+        """The files beside the recording that hold part of it (the per-track series and stories)."""
+        return self.files[1:]
 
     def tracks(self) -> list[int]:
         """Every track the recording knows: with per-track entities, or named by an error event."""
@@ -158,24 +166,38 @@ def _check_path(path: str | Path) -> Path:
     return check_rerun_file(p)
 
 
+def recording_files(path: Path) -> tuple[Path, ...]:
+    """The recording and, when it was written beside it, its per-track file (one recording, two files)."""
+    from viewer._common import series_file
+
+    side = series_file(path)
+    return (path, side) if side.is_file() and side != path else (path,)
+
+
 def read_index(path: str | Path) -> RecordingIndex:
-    """Read the error index, every per-track entity and the ego path of a recording."""
+    """Read the error index, every per-track entity and the ego path of a recording (and of its
+    per-track file, when it has one)."""
     from rerun.chunk import RrdReader
 
     p = _check_path(path)
+    files = recording_files(p)
+    chunks: list[Any] = []
+    app_id = ""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # files without a footer warn "legacy format"
-        try:
-            reader = RrdReader(p)
-            recs = reader.recordings()
-            if not recs:
-                raise InputError(f"{p}: holds no recording")
-            chunks = reader.stream(store=recs[0]).filter(
-                content=["/" + E.ERRORS, f"/{E.TRACKS}/**", "/" + E.EGO]).to_chunks()
-        except InputError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - the reader's errors are not typed
-            raise InputError(f"{p}: not a readable recording ({exc})") from None
+        for f in files:
+            try:
+                reader = RrdReader(f)
+                recs = reader.recordings()
+                if not recs:
+                    raise InputError(f"{f}: holds no recording")
+                app_id = app_id or recs[0].application_id
+                chunks += reader.stream(store=recs[0]).filter(
+                    content=["/" + E.ERRORS, f"/{E.TRACKS}/**", "/" + E.EGO]).to_chunks()
+            except InputError:
+                raise
+            except Exception as exc:  # noqa: BLE001 - the reader's errors are not typed
+                raise InputError(f"{f}: not a readable recording ({exc})") from None
     errors: list[tuple[int, int, ErrorEvent]] = []
     track_paths: dict[int, str] = {}
     series: dict[str, Series] = {}
@@ -231,10 +253,10 @@ def read_index(path: str | Path) -> RecordingIndex:
         order = sorted(range(len(s.frames)), key=s.frames.__getitem__)
         s.frames = [s.frames[i] for i in order]
         s.values = [s.values[i] for i in order]
-    return RecordingIndex(path=p, application_id=recs[0].application_id, has_error_index=has_errors,
+    return RecordingIndex(path=p, application_id=app_id, has_error_index=has_errors,
                           errors=[e for _, _, e in sorted(errors, key=lambda t: (t[0], t[1]))],
                           track_paths=track_paths, series=series, stories=stories, ego=ego,
-                          frame_rate=_frame_rate(times))
+                          frame_rate=_frame_rate(times), files=files)
 
 
 def _frame_rate(times: dict[int, Any]) -> float:
@@ -554,15 +576,16 @@ class ViewerLike(Protocol):
     def get_state(self) -> Any: ...
 
 
-def drive_viewer(client: ViewerLike, recording: Path, blueprint: Path, frame: int, *,
+def drive_viewer(client: ViewerLike, recording: Path | Sequence[Path], blueprint: Path, frame: int, *,
                  wait_s: float = 60.0) -> bool:
-    """A native viewer: open the recording and the blueprint, then put the time cursor on ``frame``.
+    """A native viewer: open the recording (its files) and the blueprint, then put the time cursor on ``frame``.
 
-    Returns whether the viewer reported both loaded (within ``wait_s``).
+    Returns whether the viewer reported everything loaded (within ``wait_s``).
     """
     import time
 
-    res = client.open([str(Path(recording).resolve()), str(Path(blueprint).resolve())])
+    files = [recording] if isinstance(recording, (str, Path)) else list(recording)
+    res = client.open([str(Path(f).resolve()) for f in files] + [str(Path(blueprint).resolve())])
     stores = list(getattr(res, "store_ids", None) or [])
     deadline = time.monotonic() + wait_s
     state = res
@@ -586,7 +609,7 @@ def show(index: RecordingIndex, target: Target, *, web: bool = False, connect: s
     import shutil
     import tempfile
 
-    from viewer.app import has_display, rerun_binary, serve_web
+    from viewer.app import has_display, recordings_of, rerun_binary, serve_web
 
     tmp = Path(tempfile.mkdtemp(prefix="immmot-inspect-"))
     keep = False
@@ -594,8 +617,10 @@ def show(index: RecordingIndex, target: Target, *, web: bool = False, connect: s
         label = "-".join(map(str, target.tracks)) or f"frame{target.frame}"
         rbl = save_blueprint(index, target, tmp / f"{index.path.stem}-inspect-{label}.rbl")
         if connect is None and (web or not has_display()):
+            served = {f.resolve() for f in recordings_of(index.path)}
+            extra = [f for f in index.series_files if f.resolve() not in served] + [rbl]
             return serve_web(index.path, web_port=web_port, data_port=data_port, open_browser=open_browser,
-                             out=out, extra_files=(rbl,), when=(E.TIMELINE_FRAME, target.frame))
+                             out=out, extra_files=extra, when=(E.TIMELINE_FRAME, target.frame))
         if client_factory is None:
             from rerun.experimental import ViewerClient
 
@@ -611,7 +636,7 @@ def show(index: RecordingIndex, target: Target, *, web: bool = False, connect: s
         else:
             client = client_factory(None)
             where = "a new viewer"
-        keep = not drive_viewer(client, index.path, rbl, target.frame)
+        keep = not drive_viewer(client, index.files or (index.path,), rbl, target.frame)
         out(f"opened {index.path} with the inspector blueprint in {where}, frame {target.frame}")
         return 0
     finally:
