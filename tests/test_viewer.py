@@ -845,6 +845,10 @@ def test_error_index_equals_an_independent_replay_of_the_matching(recorded):
     assert all(r["frame"] == died[r["track"]] for r in by_kind["death"])
     assert all(r["TextLog:level"] == ("ERROR" if r["kind"] == "idsw" else "WARN") for r in rows)
     assert all(np.isfinite(r["x"]) and np.isfinite(r["y"]) for r in rows)
+    # every track an error event names has its plots and story
+    plotted = {E.track_id_of(p) for p in _entities(path) if p.endswith("/story")}
+    named = {t for r in rows for t in (r["track"], r["other_track"]) if t >= 0}
+    assert named <= plotted, sorted(named - plotted)
 
 
 def test_every_plotted_track_has_a_story_that_follows_its_reports(recorded):

@@ -44,6 +44,12 @@ One recording holds a whole run (every scene of it, one after the other)::
     scene_start                        TextLog at each scene's first frame (a mark on the timeline)
     scenes                             static TextDocument: the scenes of the run and where they are on the timelines
 
+The ``tracks/<id>/...`` entities are written to a file of their own beside the recording
+(``run.rrd`` -> ``run.tracks.rrd``, :func:`viewer._common.series_file`) with the same
+application and recording id: a viewer given both files merges them into one recording, and
+the default view, which shows none of them, loads without them (each one-track entity is a
+chunk of its own, and the viewer's loading cost is per chunk). ``immmot inspect`` loads both.
+
 ``<id>`` is the track id written with at least six digits (``tracks/000017``), so that the
 streams panel sorts tracks by number; :func:`track_path` makes it.
 

@@ -1002,8 +1002,12 @@ class _SceneEnd:
         hits = collections.Counter(ids[cat("matched")[order]].tolist())
         gt_frames = collections.Counter(ids[gt_inst != ""].tolist())
         confirmed = {tid for tid, evs in self.scene.events.items() if any(k in ("confirmed", "promoted") for _, k, _ in evs)}
+        # ... and every track an error event names: both tracks of an id switch, a death while following ground truth
+        named = {t for _, _, new, old, _, _ in self.scene.id_switches for t in (new, old)}
+        named |= {t for t in self.scene.died if gt_frames[t] > 0}
         uid = np.array(sorted({int(i) for i in np.unique(ids).tolist()
-                               if hits[i] >= self.sink.routine_hits or gt_frames[i] >= 2 or i in confirmed}), np.int64)
+                               if hits[i] >= self.sink.routine_hits or gt_frames[i] >= 2 or i in confirmed
+                               or i in named}), np.int64)
         self.track = dict(ids=ids, rep=rep, reported=reported, status=status, gt_inst=gt_inst,
                           lab=cat("labels")[order], mu=cat("mu")[order], score=cat("score")[order].astype(np.float64),
                           matched=cat("matched")[order], xy=cat("xy")[order],
