@@ -854,8 +854,10 @@ def test_error_index_equals_an_independent_replay_of_the_matching(recorded):
 def test_every_plotted_track_has_a_story_that_follows_its_reports(recorded):
     path, reports, _ = recorded
     tid = _long_tracks(reports, 1)[0]
-    (chunk,) = _chunks(path, "/" + E.track_story(tid), static=True)
-    story = chunk.to_record_batch().column("TextDocument:text").to_pylist()[0][0]
+    (chunk,) = _chunks(path, "/" + E.track_story(tid))
+    b = chunk.to_record_batch()
+    assert b.column(E.TIMELINE_FRAME).to_pylist() == [0]  # at the scene's first frame: shown wherever the cursor is
+    story = b.column("TextDocument:text").to_pylist()[0][0]
     hist = _track_history(reports, tid)
     first, last = min(hist), max(hist)
     assert story.startswith(f"# Track {tid} (")

@@ -29,7 +29,7 @@ One recording holds a whole run (every scene of it, one after the other)::
     tracks/<id>/dw                     Scalars: lifecycle (DW) score, active threshold, tentative threshold
     tracks/<id>/det_score              Scalars (points): raw and DBSE score of the detection that updated the track
     tracks/<id>/loglik                 Scalars (points), one per model: log-likelihood of the matched detection
-    tracks/<id>/story                  static TextDocument: the track's life story (see viewer.story)
+    tracks/<id>/story                  TextDocument at the scene's first frame: the track's life story (viewer.story)
     focus/<kind>/{imm,dw,det_score}    copies of the series of one track per scene and kind (switching, died), one
                                        segment per scene, never joined across scenes
     focus/about                        TextDocument at each scene's first frame: the scene, its frames, the tracks in focus and why

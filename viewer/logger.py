@@ -179,18 +179,31 @@ def _score_labels(raw: np.ndarray, dbse: np.ndarray) -> list[str]:
     return [f"{t[a]} -> {t[b]}" for a, b in zip(_score_idx(raw), _score_idx(dbse))]
 
 
-def voxel_keep(xyz: np.ndarray, size: float) -> np.ndarray:
-    """Rows of ``xyz`` (n, 3) keeping the first point of every occupied ``size`` voxel.
+def voxel_keep(xyz: np.ndarray, size: float | np.ndarray, band: np.ndarray | None = None) -> np.ndarray:
+    """Rows of ``xyz`` (n, 3) keeping the first point of every occupied voxel (edge ``size``, or a
+    size per point), voxels of different ``band`` values never merged.
 
-    Voxel indices are packed into one int64 key (21 bits per axis: +-1e6 voxels, ample for a
-    sweep) and deduplicated with one sort.
+    Voxel indices are packed into one int64 key (20 bits per axis: +-0.5 M voxels, 150 km at
+    0.3 m, ample for a city frame; 2 bits of band) and deduplicated with one sort.
     """
     if not len(xyz):
         return np.zeros(0, np.int64)
-    k = np.floor(np.multiply(xyz, np.float32(1.0 / size), dtype=np.float32)).astype(np.int64)
-    k &= 0x1FFFFF
-    key = (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+    inv = (1.0 / np.asarray(size, np.float32)).astype(np.float32)
+    k = np.floor(np.multiply(xyz, inv[:, None] if inv.ndim else inv, dtype=np.float32)).astype(np.int64)
+    k &= 0xFFFFF
+    key = (k[:, 0] << 40) | (k[:, 1] << 20) | k[:, 2]
+    if band is not None:
+        key |= band.astype(np.int64) << 60
     return np.sort(np.unique(key, return_index=True)[1])
+
+
+def display_points(xyz: np.ndarray, ground_z: float) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of a sweep kept for display, and every point's band (0 ground, 1 object height,
+    2 above the objects): one point per occupied voxel of its band's grid, in one sort."""
+    h = xyz[:, 2] - np.float32(ground_z)
+    band = (h >= GROUND_BAND_M).astype(np.int8) + (h >= OBJECT_TOP_M).astype(np.int8)
+    sizes = np.array([VOXEL_GROUND_M, VOXEL_BAND_M, VOXEL_HIGH_M], np.float32)[band]
+    return voxel_keep(xyz, sizes, band), band
 
 
 def _profile_start(acc: dict[str, float] | None) -> Callable[[str], None]:
@@ -347,11 +360,10 @@ def log_lidar(send: Send, b: _Batch, mode: str) -> None:
             ground.append(np.zeros((0, 3), _F32))
             continue
         xyz = np.asarray(c[:, :3], _F32)
-        h = xyz[:, 2] - np.float32(gz)
-        low, high = h < GROUND_BAND_M, h >= OBJECT_TOP_M
-        band, top, gnd = xyz[~low & ~high], xyz[high], xyz[low]
-        above.append(np.concatenate([band[voxel_keep(band, VOXEL_BAND_M)], top[voxel_keep(top, VOXEL_HIGH_M)]]))
-        ground.append(gnd[voxel_keep(gnd, VOXEL_GROUND_M)])
+        keep, band = display_points(xyz, gz)
+        ground_row = band[keep] == 0
+        above.append(xyz[keep[~ground_row]])
+        ground.append(xyz[keep[ground_row]])
     for path, parts in ((E.LIDAR, above), (E.LIDAR_GROUND, ground)):
         n = np.array([len(p) for p in parts], np.int32)
         send(path, indexes=b.idx, columns=[A.listed(A.POINTS["positions"], A.fixed(_cat(parts, (3,), _F32), A.VEC3), n)])
@@ -1054,6 +1066,11 @@ class _SceneEnd:
         for f, inst, new, old, _, _ in scene.id_switches:
             switches[new].append((f, inst, old))
         names = scene.status_names
+        send = sink.series_rec.send_columns
+        first = scene.rows[0]
+        times = [A.sequence(E.TIMELINE_FRAME, np.array([first.frame_no])), A.timestamp(E.TIMELINE_TIME,
+                                                                                      np.array([first.timestamp]))]
+        md_type = A.utf8([str(rr.MediaType.MARKDOWN)])
         for a, b in zip(starts.tolist(), ends.tolist()):
             tid = int(ids[a])
             cname = TRACKING_CLASSES[int(t["lab"][a])]
@@ -1066,8 +1083,11 @@ class _SceneEnd:
                 gt=t["gt_inst"][a:b].tolist(), events=scene.events.get(tid, []),
                 died=None if died is None else (died[0], died[1]), id_switches=switches.get(tid, []),
                 thresholds=sink._thresholds.get(cname))
-            sink.series_rec.log(E.track_story(tid), rr.TextDocument(story_markdown(life),
-                                                                     media_type=rr.MediaType.MARKDOWN), static=True)
+            # at the scene's first frame (a TextDocument view shows it wherever the cursor is in the scene);
+            # one send_columns call: rr.log per story cost ~0.6 ms each
+            send(E.track_story(tid), indexes=times, columns=[
+                A.uniform(A.TEXTDOC["text"], A.utf8([story_markdown(life)]), 1, 1),
+                A.uniform(A.TEXTDOC["media_type"], md_type, 1, 1)])
 
     # ------------------------------------------------------------------ the error index
 

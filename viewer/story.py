@@ -15,12 +15,17 @@ import numpy as np
 
 def frame_ranges(frames: np.ndarray | list[int], limit: int = 12) -> str:
     """``[3, 4, 5, 9, 11, 12]`` -> ``"3-5, 9, 11-12"`` (at most ``limit`` runs, then "...")."""
-    f = np.asarray(frames, np.int64)
-    if len(f) > 1 and not (np.diff(f) > 0).all():  # rows come in frame order; anything else is sorted here
-        f = np.unique(f)
-    if not len(f):
+    f = np.asarray(frames, np.int64).tolist()  # a few dozen frames: plain Python beats numpy here
+    if not f:
         return "none"
-    runs = [(int(r[0]), int(r[-1])) for r in np.split(f, np.flatnonzero(np.diff(f) != 1) + 1)]
+    if any(b <= a for a, b in zip(f, f[1:])):
+        f = sorted(set(f))
+    runs: list[list[int]] = [[f[0], f[0]]]
+    for x in f[1:]:
+        if x == runs[-1][1] + 1:
+            runs[-1][1] = x
+        else:
+            runs.append([x, x])
     txt = [f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:limit]]
     if len(runs) > limit:
         txt.append(f"... ({len(runs) - limit} more runs)")
