@@ -128,7 +128,7 @@ def test_small_log_with_detections_file_end_to_end(tmp_path) -> None:
     assert "AMOTA" in r.output and "TID" in r.output
     assert sorted(p.name for p in out.parent.iterdir()) == ["metrics_details.json", "metrics_summary.json",
                                                             "results.json"]  # temporary dataroot removed
-    assert [p.name for p in rrd.parent.iterdir()] == ["small.rrd"]
+    assert sorted(p.name for p in rrd.parent.iterdir()) == ["small.rrd", "small.tracks.rrd"]
 
 
 @needs_log

@@ -69,7 +69,9 @@ def recording_summary(sink) -> str:
         else:
             cost = f"{1e3 * sink.seconds / n:.1f} ms/frame of logging"
         parts.append(f"wrote {what}, {size / 1e6:.1f} MB, {cost}); "
-                     f"open it with `immmot view {sink.path}` (or `--web` without a display)")
+                     f"open it with `immmot view {sink.path}` (or `--web` without a display)"
+                     + ("" if sink.per_scene else f"; its first id switch: `immmot inspect {sink.path} --event idsw`, "
+                        f"any track: `immmot inspect {sink.path} --track ID`"))
     if sink.connect is not None:
         parts.append(f"streamed {sink.frames_logged} frames to {sink.connect}")
     return "; ".join(parts)

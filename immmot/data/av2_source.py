@@ -287,8 +287,13 @@ def track_av2(log_dir: str | os.PathLike, out: str | os.PathLike, *, detections:
                 _place(work / name, out.parent / name, force)
             echo(f"metrics: {out.parent / METRICS_FILES[0]}")
         if tmp_rrd is not None:
+            from viewer._common import series_file
+
             _place(tmp_rrd, rrd, force)
+            if series_file(tmp_rrd).exists():  # the recording's per-track file goes with it
+                _place(series_file(tmp_rrd), series_file(rrd), force)
             sink.path = rrd
+            sink.files = [rrd]
         if sink is not None:
             echo(recording_summary(sink))
         figures["seconds"] = time.perf_counter() - t0
@@ -296,4 +301,7 @@ def track_av2(log_dir: str | os.PathLike, out: str | os.PathLike, *, detections:
     finally:
         shutil.rmtree(work, ignore_errors=True)
         if tmp_rrd is not None:
+            from viewer._common import series_file
+
             tmp_rrd.unlink(missing_ok=True)  # gone already when the run completed
+            series_file(tmp_rrd).unlink(missing_ok=True)
