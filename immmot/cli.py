@@ -349,8 +349,9 @@ def inspect_(
     typer.echo(insp.describe(target))
     if blueprint_out is not None:
         insp.save_blueprint(index, target, blueprint_out)
+        files = " ".join(str(f) for f in (index.files or (rrd,)))
         typer.echo(f"wrote {blueprint_out} (blueprint of application {index.application_id!r}; open it with the "
-                   f"recording: `rerun {rrd} {blueprint_out}`; its time panel holds the cursor at frame "
+                   f"recording: `rerun {files} {blueprint_out}`; its time panel holds the cursor at frame "
                    f"{target.frame})")
         return
     raise typer.Exit(insp.show(index, target, web=web, connect=connect, web_port=web_port, data_port=data_port,
