@@ -23,11 +23,13 @@ writes one file per scene instead.
 
 Cost: the LiDAR sweep is decimated on a voxel grid for display (:func:`voxel_keep`: points at
 object height on a fine grid, ground points and points above the objects on coarse ones) and
-drawn in two flat colours without a per-point colour array; ``points="full"`` keeps every point coloured by height. Per-model
-and fused predictions are recorded for tracks that have been reported or matched
-``routine_hits`` detections (the one- and two-hit tracks of false detections are most of
-the boxes and their predictions say nothing); trails and velocity arrows for reported
-tracks. Measured figures: ``benchmarks/bench_viewer.py`` and docs/bench.
+drawn in two flat colours without a per-point colour array; ``points="full"`` keeps every
+point coloured by height. Per-model and fused predictions, and unreported tracks, are drawn
+for established tracks only (confirmed or promoted, or matched to 2 detections: the one-hit
+tracks of false detections are most of the boxes and their predictions say nothing); trails
+and velocity arrows for reported tracks. The per-track series and stories go to a file of
+their own (:func:`viewer._common.series_file`). Measured figures: ``benchmarks/bench_viewer.py``,
+``benchmarks/bench_web_viewer.py`` and docs/bench.
 
 Memory: nothing accumulates beyond one batch of frames and one scene's per-track records,
 except Rerun's index of the chunks written, kept for the file's footer (``footer=False``
@@ -69,7 +71,7 @@ from viewer._common import safe_name as _safe_name
 from viewer._common import KEY_FRAME_HZ, point_mode, series_file
 from viewer._common import sigint_deferred as _sigint_deferred
 from viewer.blueprint import default_blueprint
-from viewer.gt_match import GT_FN, GT_IDSW, GT_TP, GTMatch, GTMatcher
+from viewer.gt_match import GT_FN, GT_TP, GTMatch, GTMatcher
 from viewer.story import TrackLife, runs_of, story_markdown
 
 DEFAULT_GRPC_URL = "rerun+http://127.0.0.1:9876/proxy"
@@ -155,6 +157,12 @@ def _counts(frame_of: np.ndarray, K: int) -> np.ndarray:
     return np.bincount(frame_of, minlength=K).astype(np.int32)
 
 
+def _track_runs(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Starts and ends (exclusive) of the runs of equal ids in an id-sorted array: one run per track."""
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+    return starts, np.r_[starts[1:], len(ids)]
+
+
 def _cat(arrays: list[np.ndarray], shape_tail: tuple[int, ...] = (), dtype=np.float64) -> np.ndarray:
     arrays = [a for a in arrays if len(a)]
     if not arrays:
@@ -163,7 +171,6 @@ def _cat(arrays: list[np.ndarray], shape_tail: tuple[int, ...] = (), dtype=np.fl
 
 
 _SCORE_TXT = [f"{k / 100:.2f}" for k in range(101)] + ["?"]  # scores as text without per-value formatting
-_ID_TXT_CACHE: list[str] = []
 
 
 def _score_idx(scores: np.ndarray) -> list[int]:
@@ -244,7 +251,6 @@ class _Row:
     loglik: np.ndarray | None = None  # (T', M) per-model log-likelihood of the matched detection
     xy: np.ndarray | None = None  # (T', 2) track centres
     gt_inst: list[str] | None = None  # per track: matched ground-truth instance, "" if none
-    gt_dist: np.ndarray | None = None  # per track: centre distance to it, nan if none
     gt_yaw: np.ndarray | None = None  # per track: yaw of the matched ground-truth box, nan if none
     # ground truth of the frame (display matching): instances, status, centres
     g_inst: list[str] | None = None
@@ -286,7 +292,6 @@ class _Batch:
     # predictions (tracks alive before the update)
     npred: np.ndarray
     p_box: np.ndarray
-    p_lab: np.ndarray
     p_off: np.ndarray
     # tracks after the update
     nt: np.ndarray
@@ -316,7 +321,7 @@ def _make_batch(rows: list[_Row], idx: list[A.Time]) -> _Batch:
         d_lab=_cat([d.label for d in dets], (), np.int64), d_reason=_cat([p.det_reason for p in reps], (), np.int8),
         d_raw=_cat([p.det_score_raw for p in reps]), d_dbse=_cat([p.det_score for p in reps]),
         d_off=np.r_[0, np.cumsum(nd)],
-        npred=npred, p_box=_cat([p.pred_box for p in reps], (7,)), p_lab=_cat([p.pred_label for p in reps], (), np.int64),
+        npred=npred, p_box=_cat([p.pred_box for p in reps], (7,)),
         p_off=np.r_[0, np.cumsum(npred)],
         nt=nt, t_ids=_cat([p.track_id for p in reps], (), np.int64), t_lab=_cat([p.track_label for p in reps], (), np.int64),
         t_box=_cat([p.track_box for p in reps], (7,)), t_out=_cat([p.track_output for p in reps], (), bool),
@@ -547,8 +552,7 @@ class RerunSink:
     ``ghosts``: include the per-model prediction boxes. ``trail_length``: centres per trail.
     ``batch_frames``: frames per ``send_columns`` batch (default 20 for a file, 1 when
     streaming). ``routine_hits``: a track that dies with fewer matched detections is routine
-    (its death goes to ``events/routine`` at DEBUG) and its predictions are not drawn until
-    it has that many or is reported. ``gt_distance``: centre distance (m) of the display-only
+    (its death goes to ``events/routine`` at DEBUG). ``gt_distance``: centre distance (m) of the display-only
     ground-truth matching. ``frame_rate``: the source's frames per second, for the time
     panel's playback (2 for nuScenes key frames, 10 for KITTI and Argoverse 2).
     ``footer=False``: no footer (chunk index) at the end of the file, for very long runs:
@@ -888,7 +892,6 @@ class RerunSink:
             outr = np.flatnonzero(reported)
             gtc = np.full(4, np.nan)
             gt_inst = [""] * n
-            gt_dist = np.full(n, np.nan)
             gt_yaw = np.full(n, np.nan)
             if frame.gt is not None:
                 out.any_gt = True
@@ -905,7 +908,6 @@ class RerunSink:
                 tr = outr[hit]
                 for t, gr in zip(tr.tolist(), grow.tolist()):
                     gt_inst[t] = str(g.instance[gr])
-                gt_dist[tr] = np.hypot(*(g.boxes[grow, :2] - rep.track_box[tr, :2]).T)
                 gt_yaw[tr] = g.boxes[grow, 6]
                 row.g_inst = [str(g.instance[r]) for r in gm.gt_rows.tolist()]
                 row.g_status = gm.gt_status
@@ -968,7 +970,7 @@ class RerunSink:
             row.status, row.reported = np.asarray(rep.track_status), reported
             row.det_raw, row.det_dbse, row.matched, row.loglik = det_raw, det_dbse, upd, ll
             row.xy = np.asarray(rep.track_box[:, :2], np.float64)
-            row.gt_inst, row.gt_dist, row.gt_yaw = gt_inst, gt_dist, gt_yaw
+            row.gt_inst, row.gt_yaw = gt_inst, gt_yaw
         out.texts = texts
         return out
 
@@ -1011,7 +1013,7 @@ class _SceneEnd:
         gt_inst = np.array([s for r in rows for s in r.gt_inst], object)[order]
         # series and a story of its own for every track that matters: confirmed or promoted by its
         # lifecycle, matched to routine_hits detections, or matched to ground truth in 2 frames or more
-        hits = collections.Counter(ids[cat("matched")[order]].tolist())
+        hits = self.sink._hits  # matched detections per track in this scene
         gt_frames = collections.Counter(ids[gt_inst != ""].tolist())
         confirmed = {tid for tid, evs in self.scene.events.items() if any(k in ("confirmed", "promoted") for _, k, _ in evs)}
         # ... and every track an error event names: both tracks of an id switch, a death while following ground truth
@@ -1024,7 +1026,7 @@ class _SceneEnd:
                           lab=cat("labels")[order], mu=cat("mu")[order], score=cat("score")[order].astype(np.float64),
                           matched=cat("matched")[order], xy=cat("xy")[order],
                           det=np.column_stack([cat("det_raw")[order], cat("det_dbse")[order]]),
-                          loglik=cat("loglik")[order], gt_dist=cat("gt_dist")[order], gt_yaw=cat("gt_yaw")[order])
+                          loglik=cat("loglik")[order], gt_yaw=cat("gt_yaw")[order])
         self.uid = uid
         self._send_errors(self.track)
         if not len(uid):
@@ -1034,7 +1036,7 @@ class _SceneEnd:
         frame_no = np.array([r.frame_no for r in rows])
         t = {k: v[sel] for k, v in self.track.items()}
         ser = _SceneSeries(self.sink, t["ids"], frame_no[t["rep"]], np.array([r.timestamp for r in rows])[t["rep"]],
-                           self.scene.first_frame)
+                           self.scene.first_frame, self.scene.rows[0].timestamp)
         self._send_series(ser, t)
         self._send_stories(t, frame_no)
         self._send_focus((ser, t))
@@ -1060,8 +1062,7 @@ class _SceneEnd:
     def _send_stories(self, t: dict, frame_no: np.ndarray) -> None:
         sink, scene = self.sink, self.scene
         ids = t["ids"]
-        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-        ends = np.r_[starts[1:], len(ids)]
+        starts, ends = _track_runs(ids)
         switches: dict[int, list[tuple[int, str, int]]] = collections.defaultdict(list)
         for f, inst, new, old, _, _ in scene.id_switches:
             switches[new].append((f, inst, old))
@@ -1107,8 +1108,7 @@ class _SceneEnd:
         if t is not None:
             ids, rep = t["ids"], t["rep"]
             has_gt = np.array([r.has_gt for r in rows])[rep]
-            starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-            ends = np.r_[starts[1:], len(ids)]
+            starts, ends = _track_runs(ids)
             plotted = set(self.uid.tolist())
             for a, b in zip(starts.tolist(), ends.tolist()):
                 tid = int(ids[a])
@@ -1184,8 +1184,8 @@ class _SceneEnd:
             lines += ["", f"Not in the error index: {self.routine_fp[0]} reported boxes of {self.routine_fp[1]} routine "
                       f"tracks (fewer than {sink.routine_hits} detections, never confirmed) that matched no ground "
                       "truth: their births and deaths are in `events/routine`."]
-        lines += ["", "Any other track: `immmot inspect RECORDING --track <id>` (the id is a track box's label), "
-                  "or drag `tracks/<id>/...` from the streams panel into a plot."]
+        lines += ["", "Any other track: `immmot inspect RECORDING --track <id>` (the id is a track box's label); "
+                  "its series are in the recording's per-track file (`<name>.tracks.rrd`)."]
         sink.rec.send_columns(E.FOCUS_ABOUT, indexes=sink._times([first]), columns=[
             A.uniform(A.TEXTDOC["text"], A.utf8(["\n".join(lines)]), 1, 1),
             A.uniform(A.TEXTDOC["media_type"], A.utf8([str(rr.MediaType.MARKDOWN)]), 1, 1)])
@@ -1201,9 +1201,9 @@ class _SceneSeries:
     """
 
     def __init__(self, sink: RerunSink, ids: np.ndarray, frame_no: np.ndarray, ts: np.ndarray,
-                 scene_first_frame: int) -> None:
+                 scene_first_frame: int, scene_first_ts: float) -> None:
         self.sink, self.ids, self.frame_no, self.ts = sink, ids, frame_no, ts
-        self.scene_first_frame = scene_first_frame
+        self.scene_first_frame, self.scene_first_ts = scene_first_frame, scene_first_ts
         self.sent: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, list[str], list[int], bool]] = []
 
     def send(self, kind: str, values: np.ndarray, names: list[str], colors: list[int],
@@ -1215,8 +1215,7 @@ class _SceneSeries:
         cols = self._columns(vals, names, colors, points)
         times = [A.sequence(E.TIMELINE_FRAME, self.frame_no[rows])]
         ids = self.ids[rows]
-        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-        ends = np.r_[starts[1:], len(ids)]
+        starts, ends = _track_runs(ids)
         send = self.sink.series_rec.send_columns
         for a, b, tid in zip(starts.tolist(), ends.tolist(), ids[starts].tolist()):
             send(path_of(tid), indexes=[t.slice(a, b - a) for t in times], columns=[c.slice(a, b - a) for c in cols])
@@ -1233,8 +1232,6 @@ class _SceneSeries:
     def copy_track(self, tid: int, focus_kind: str) -> None:
         """Send the series of one track again under ``focus/<focus_kind>/<kind>`` (with every timeline),
         after a NaN row at the scene's first frame."""
-        first = np.flatnonzero(self.ids == tid)
-        t0 = self.ts[first[0]] - 1e-6 * (self.frame_no[first[0]] - self.scene_first_frame) if len(first) else 0.0
         for kind, ids, rows, vals, names, colors, points in self.sent:
             hit = np.flatnonzero(ids == tid)
             if not len(hit):
@@ -1242,7 +1239,7 @@ class _SceneSeries:
             r = rows[hit]
             v = np.vstack([np.full((1, vals.shape[1]), np.nan), vals[hit]])
             fr = np.r_[self.scene_first_frame, self.frame_no[r]]
-            ts = np.r_[min(t0, float(self.ts[r[0]])), self.ts[r]]
+            ts = np.r_[self.scene_first_ts, self.ts[r]]
             self.sink.rec.send_columns(E.focus(focus_kind, kind),
                                        indexes=[A.sequence(E.TIMELINE_FRAME, fr), A.timestamp(E.TIMELINE_TIME, ts)],
                                        columns=self._columns(v, names, colors, points))
@@ -1260,8 +1257,7 @@ def _pick_focus(ids: np.ndarray, lab: np.ndarray, mu: np.ndarray, frame_no: np.n
     ``died``: the track with the most detections among those that died in the scene,
     preferring a death by the DW score.
     """
-    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-    ends = np.r_[starts[1:], len(ids)]
+    starts, ends = _track_runs(ids)
     car = TRACKING_CLASSES.index("car")
     turn_models = [j for j, m in enumerate(model_names) if m.startswith("CT")]
     best_turn: tuple[tuple, int, str] | None = None

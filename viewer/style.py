@@ -62,7 +62,6 @@ SEMANTIC_RGB: dict[str, RGB] = {
 EGO_RGB: RGB = (110, 110, 120)
 LIDAR_RGB: RGB = (95, 115, 140)         # points above the ground
 LIDAR_GROUND_RGB: RGB = (140, 140, 140)  # ground points
-UNREPORTED_DIM = 0.6  # live tracks not reported this frame: class colour scaled towards grey
 
 # plot series (their own views; neutral where they are not a category)
 DW_SERIES_RGB: tuple[RGB, RGB, RGB] = ((70, 90, 120), GT_TP_RGB, CLASS_RGB["pedestrian"])  # score, active, tentative
@@ -109,13 +108,7 @@ def pack1(rgb: tuple[int, ...], alpha: int = 255) -> int:
     return (int(r) << 24) | (int(g) << 16) | (int(b) << 8) | int(a)
 
 
-def _towards_grey(rgb: np.ndarray, keep: float) -> np.ndarray:
-    grey = np.array([128.0, 128.0, 128.0])
-    return np.rint(grey + keep * (rgb.astype(np.float64) - grey)).astype(np.uint8)
-
-
 CLASS_PACKED = pack_rgba(CLASS_COLORS)
-CLASS_PACKED_DIM = pack_rgba(_towards_grey(CLASS_COLORS, UNREPORTED_DIM))
 
 
 # ------------------------------------------------------------------ colour science for the checks
