@@ -23,7 +23,7 @@ os.environ.setdefault("CI", "1")
 
 from browser import open_page  # noqa: E402
 
-from viewer._common import series_file  # noqa: E402
+from viewer._common import recording_files  # noqa: E402
 from viewer.app import WebServer  # noqa: E402
 
 
@@ -49,7 +49,7 @@ def main() -> None:
     a.out.mkdir(parents=True, exist_ok=True)
     if not a.skip_default:
         shoot(a.recording, a.out / "default_view.png", [])
-    side = [f for f in [series_file(a.recording)] if f.is_file()]  # the per-track series the inspector plots
+    side = recording_files(a.recording)[1:]  # the per-track file: the series the inspector plots
     for rbl, name in a.blueprint:
         shoot(a.recording, a.out / f"{name}.png", [*side, Path(rbl)])
 

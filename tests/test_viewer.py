@@ -38,7 +38,7 @@ from immmot.synth.pipeline import VAL_SPLIT, generate, load_synth_config  # noqa
 from viewer import entities as E  # noqa: E402
 from viewer.app import WebServer, rerun_binary, view  # noqa: E402
 from viewer.gt_match import GT_FN, GT_IDSW, GT_TP, GTMatcher  # noqa: E402
-from viewer._common import series_file  # noqa: E402
+from viewer._common import recording_files, series_file  # noqa: E402
 from viewer.logger import RerunSink  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -85,7 +85,7 @@ def recorded(world):
 def _all_chunks(path: str, mtime_ns: int, static: bool) -> tuple:
     """Every (static or temporal) chunk of a recording and of its per-track file beside it (the
     same recording): one RrdReader pass each, then filtered in Python."""
-    files = [path] + [str(f) for f in [series_file(path)] if f.is_file()]
+    files = [str(f) for f in recording_files(path)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # files without a footer (live --save) warn "legacy format"
         return tuple(c for f in files for c in RrdReader(f).stream().filter(is_static=static).to_chunks())
@@ -112,7 +112,7 @@ def _verify(path: Path) -> subprocess.CompletedProcess:
 
 
 def _entities(path: Path, *, with_series: bool = True) -> set[str]:
-    files = [path] + [f for f in [series_file(path)] if with_series and f.is_file()]
+    files = recording_files(path) if with_series else (path,)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return {c.entity_path for f in files for c in RrdReader(f).stream()}

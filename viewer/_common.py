@@ -34,6 +34,14 @@ def series_file(recording: str | Path) -> Path:
     return p.with_name(stem + SERIES_SUFFIX)
 
 
+def recording_files(path: str | Path) -> tuple[Path, ...]:
+    """The files of one recording: the ``.rrd`` and, when it was written beside it, its per-track
+    file (``series_file``); a viewer given both merges them."""
+    p = Path(path)
+    side = series_file(p)
+    return (p, side) if side.is_file() and side != p else (p,)
+
+
 def point_mode(points: bool | str | None) -> str:
     """``True`` / ``"voxel"``: decimated for display; ``"full"``: every point; ``False`` / ``"none"``: none."""
     if points is True:

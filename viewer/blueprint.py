@@ -48,10 +48,10 @@ def _unit_axis() -> rrb.ScalarAxis:
     return rrb.ScalarAxis(range=(0.0, 1.0))
 
 
-def cursor_window(frames: int = CURSOR_WINDOW) -> rrb.TimeAxis:
-    """A time axis showing ``frames`` frames either side of the time cursor."""
+def cursor_window(frames: int = CURSOR_WINDOW, *, link: str | None = None) -> rrb.TimeAxis:
+    """A time axis showing ``frames`` frames either side of the time cursor (``link``: rrb.TimeAxis's)."""
     return rrb.TimeAxis(view_range=rrb.TimeRange(start=rrb.TimeRangeBoundary.cursor_relative(seq=-frames),
-                                                 end=rrb.TimeRangeBoundary.cursor_relative(seq=frames)))
+                                                 end=rrb.TimeRangeBoundary.cursor_relative(seq=frames)), link=link)
 
 
 def series_view(origin: str, name: str, *, contents: str | list[str] = "$origin/**",

@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 from typing import Callable
 
-from viewer._common import KEY_FRAME_HZ, point_mode
+from viewer._common import KEY_FRAME_HZ, point_mode, recording_files
 
 DEMO_RECORDING = Path("recordings/demo.rrd")
 
@@ -57,9 +57,7 @@ def recording_summary(sink) -> str:
     """One line for the CLI after a run: what was written and how to open it."""
     parts = []
     if sink.path is not None:
-        from viewer._common import series_file
-
-        size = sum(f.stat().st_size for g in sink.files for f in (g, series_file(g)) if f.exists())
+        size = sum(f.stat().st_size for g in sink.files if g.exists() for f in recording_files(g))
         what = (f"{sink.path}/ ({len(sink.files)} recordings, one per scene" if sink.per_scene
                 else f"{sink.path} ({sink.frames_logged} frames")
         n = max(sink.frames_logged, 1)

@@ -40,13 +40,13 @@ from typing import Any, Callable, Protocol
 
 from immmot.errors import InputError
 from viewer import entities as E
+from viewer._common import KEY_FRAME_HZ, recording_files
 
-WINDOW = 20  # frames shown either side of the time cursor in the time series
+WINDOW = 20  # frames shown either side of the time cursor in the time series (as in the default layout)
 EYE_DISTANCE_M = 25.0  # horizontal distance of the 3D eye from the event
 EYE_HEIGHT_M = 20.0  # height of the 3D eye above the event
 PLOT_PX = 190.0  # height of a plot's data area in a 1000-pixel-high page (three rows of plots), measured
 LEGEND_ROW_PX, LEGEND_PAD_PX = 23.0, 18.0  # the legend's height per series and its margins, measured
-KEY_FRAME_HZ = 2.0
 
 # the per-track series of the inspector, in order: (entity leaf, title, unit-range series)
 TRACK_SERIES: tuple[tuple[str, str, bool], ...] = (
@@ -164,14 +164,6 @@ def _check_path(path: str | Path) -> Path:
     if p.is_dir():
         raise InputError(f"{p}: a folder; give one recording (.rrd) of it (one per scene)")
     return check_rerun_file(p)
-
-
-def recording_files(path: Path) -> tuple[Path, ...]:
-    """The recording and, when it was written beside it, its per-track file (one recording, two files)."""
-    from viewer._common import series_file
-
-    side = series_file(path)
-    return (path, side) if side.is_file() and side != path else (path,)
 
 
 def read_index(path: str | Path) -> RecordingIndex:
@@ -466,9 +458,9 @@ def _y_range(index: RecordingIndex, entity: str, unit: bool) -> tuple[float, flo
 def _series_view(index: RecordingIndex, track: int, leaf: str, title: str, unit: bool, rrb: Any, rr: Any) -> Any:
     entity = index.path_of(track, leaf)
     yr = _y_range(index, entity, unit)
-    window = rrb.TimeAxis(view_range=rr.TimeRange(start=rrb.TimeRangeBoundary.cursor_relative(seq=-WINDOW),
-                                                  end=rrb.TimeRangeBoundary.cursor_relative(seq=WINDOW)),
-                          link="Independent")
+    from viewer.blueprint import cursor_window
+
+    window = cursor_window(WINDOW, link="Independent")
     missing = "" if entity in index.series else " (not recorded)"
     return rrb.TimeSeriesView(
         origin="/" + entity, contents=["+ $origin"], name=f"{track}: {title}{missing}", axis_x=window,
