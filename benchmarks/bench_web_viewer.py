@@ -43,25 +43,15 @@ os.environ.setdefault("CI", "1")  # Rerun analytics off
 
 import psutil  # noqa: E402
 import rerun  # noqa: E402
-from rerun.chunk import RrdReader  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from browser import CHROMIUM, ViewerPage, browser_missing, open_page  # noqa: E402
+from browser import CHROMIUM, ViewerPage, browser_missing, frame_numbers, open_page  # noqa: E402
 from viewer.app import WebServer  # noqa: E402
 
 MB = 1e6
-
-
-def frame_numbers(path: Path) -> list[int]:
-    """The sorted distinct times of the recording's ``frame`` timeline."""
-    out: set[int] = set()
-    for chunk in RrdReader(path).stream():
-        if "frame" in chunk.timeline_names:
-            out.update(v for v in chunk.to_record_batch().column("frame").to_pylist() if v is not None)
-    return sorted(out)
 
 
 def chromium_processes() -> list[psutil.Process]:

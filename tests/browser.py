@@ -19,6 +19,10 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import queue
+import subprocess
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +32,39 @@ from urllib.parse import urlsplit
 import numpy as np
 import pytest
 from PIL import Image, ImageStat
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def start_cli(*args: str, env: dict[str, str] | None = None, merge_stderr: bool = False
+              ) -> tuple[subprocess.Popen, "queue.Queue[str | None]"]:
+    """``immmot <args>`` in a child process (from the repository root), its stdout read line by line
+    on a thread into the returned queue (None once the output ends); ``merge_stderr``: stderr too."""
+    proc = subprocess.Popen([sys.executable, "-m", "immmot.cli", *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT if merge_stderr else subprocess.PIPE,
+                            stdin=subprocess.DEVNULL, text=True)
+    lines: queue.Queue[str | None] = queue.Queue()
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.put(line.rstrip("\n"))
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    return proc, lines
+
+
+def frame_numbers(path: str | os.PathLike) -> list[int]:
+    """The sorted distinct times of a recording's ``frame`` timeline."""
+    from rerun.chunk import RrdReader
+
+    out: set[int] = set()
+    for chunk in RrdReader(path).stream():
+        if "frame" in chunk.timeline_names:
+            out.update(v for v in chunk.to_record_batch().column("frame").to_pylist() if v is not None)
+    return sorted(out)
+
 
 CHROMIUM = Path(os.environ.get("IMMMOT_CHROMIUM", "/usr/bin/chromium"))
 VIEWPORT = {"width": 1600, "height": 1000}

@@ -16,8 +16,6 @@ import queue
 import re
 import signal
 import subprocess
-import sys
-import threading
 import warnings
 from pathlib import Path
 
@@ -644,19 +642,10 @@ def test_explain_without_a_story_names_the_tracks_that_have_one(rec, tmp_path) -
 
 
 def _start_inspect(*args: str, env: dict[str, str]) -> tuple[subprocess.Popen, "queue.Queue[str | None]"]:
-    """``immmot inspect <args>`` in a child process, its stdout read line by line on a thread."""
-    proc = subprocess.Popen([sys.executable, "-m", "immmot.cli", "inspect", *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True)
-    lines: queue.Queue[str | None] = queue.Queue()
+    """``immmot inspect <args>`` in a child process, its stdout and stderr read line by line on a thread."""
+    from browser import start_cli
 
-    def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.put(line.rstrip("\n"))
-        lines.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return proc, lines
+    return start_cli("inspect", *args, env=env, merge_stderr=True)
 
 
 def _read_until(lines: "queue.Queue[str | None]", pattern: str, seen: list[str], timeout_s: float = 120.0):

@@ -15,8 +15,6 @@ import re
 import signal
 import socket
 import subprocess
-import sys
-import threading
 import time
 import urllib.parse
 import urllib.request
@@ -33,7 +31,7 @@ import rerun.blueprint as rrb  # noqa: E402
 from rerun.chunk import RrdReader  # noqa: E402
 
 import viewer.app as app  # noqa: E402
-from browser import crop, has_content, open_page, require_browser, saturated_fraction  # noqa: E402
+from browser import crop, frame_numbers, has_content, open_page, require_browser, saturated_fraction, start_cli  # noqa: E402,E501
 from immmot.config import load_tracker_config  # noqa: E402
 from immmot.data.nuscenes_reader import iter_frames  # noqa: E402
 from immmot.data.results_io import load_detections  # noqa: E402
@@ -92,15 +90,6 @@ def recording(recordings) -> Path:
     return recordings[0]
 
 
-def frame_numbers(path: Path) -> list[int]:
-    """The sorted distinct times of the recording's ``frame`` timeline."""
-    out: set[int] = set()
-    for chunk in RrdReader(path).stream():
-        if "frame" in chunk.timeline_names:
-            out.update(v for v in chunk.to_record_batch().column("frame").to_pylist() if v is not None)
-    return sorted(out)
-
-
 # ----------------------------------------------------------------------------- `immmot view --web` as a process
 
 
@@ -150,18 +139,7 @@ def _is_rerun(p: psutil.Process) -> bool:
 def start_view(*args: str) -> ViewProcess:
     """``immmot view <args>`` in a child process, its stdout read line by line."""
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY", "PYTHONUNBUFFERED")}
-    proc = subprocess.Popen([sys.executable, "-m", "immmot.cli", "view", *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True)
-    lines: queue.Queue[str | None] = queue.Queue()
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.put(line.rstrip("\n"))
-        lines.put(None)
-
-    threading.Thread(target=pump, daemon=True).start()
-    return ViewProcess(proc, lines)
+    return ViewProcess(*start_cli("view", *args, env=env))
 
 
 @pytest.fixture
