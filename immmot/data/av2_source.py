@@ -202,6 +202,7 @@ def track_av2(log_dir: str | os.PathLike, out: str | os.PathLike, *, detections:
     from immmot.config import load_tracker_config
     from immmot.data.results_io import load_detections
     from immmot.run import Progress, ResultsSink, run_tracker
+    from viewer._common import series_file
     from viewer.cli_support import make_sink, needs_points, recording_summary
 
     out = Path(out)
@@ -287,8 +288,6 @@ def track_av2(log_dir: str | os.PathLike, out: str | os.PathLike, *, detections:
                 _place(work / name, out.parent / name, force)
             echo(f"metrics: {out.parent / METRICS_FILES[0]}")
         if tmp_rrd is not None:
-            from viewer._common import series_file
-
             _place(tmp_rrd, rrd, force)
             if series_file(tmp_rrd).exists():  # the recording's per-track file goes with it
                 _place(series_file(tmp_rrd), series_file(rrd), force)
@@ -301,7 +300,5 @@ def track_av2(log_dir: str | os.PathLike, out: str | os.PathLike, *, detections:
     finally:
         shutil.rmtree(work, ignore_errors=True)
         if tmp_rrd is not None:
-            from viewer._common import series_file
-
             tmp_rrd.unlink(missing_ok=True)  # gone already when the run completed
             series_file(tmp_rrd).unlink(missing_ok=True)
