@@ -7,7 +7,7 @@ parked rows and lanes, pedestrians in groups), one noisy detection per object pl
 and low-score clutter up to 200 detections; 80 tracks are noisy predictions of objects (the
 IMM fused prediction stands in). Times are the median and minimum wall time and the median
 thread CPU time over ``--repeat`` calls, in microseconds. Target: preprocess + association well under 1.5 ms per frame.
-The last row times the reference kernel of DESIGN.md section 7 (75 us on an idle machine), to
+The last row times a fixed reference kernel (400 batched 14 x 14 matmuls), to
 tell a slow machine from a slow tracker: on a shared machine, read the CPU column.
 """
 
@@ -140,7 +140,7 @@ def main() -> None:
 
     rows.append(("preprocess + associate, one frame", frame))
     mats = rng.random((400, 14, 14))
-    rows.append(("calibration: batched matmul 400 x (14 x 14) (DESIGN.md 7: 75 us)", lambda: mats @ mats))
+    rows.append(("calibration: batched matmul 400 x (14 x 14)", lambda: mats @ mats))
     print(f"numpy {np.__version__}, OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, "
           f"load average {os.getloadavg()[0]:.2f}, {args.repeat} repeats")
     print(f"{'':70s} {'wall med':>9s} {'wall min':>9s} {'cpu med':>9s}  (us)")

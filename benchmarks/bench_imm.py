@@ -33,7 +33,7 @@ def child(tracks: list[int], repeat: int, rounds: int) -> dict:
                        for i in threadpool_info()]
     except ImportError:
         pass
-    # calibration: DESIGN.md section 7 quotes 75 us for this on an idle machine of this type
+    # calibration: a fixed kernel, to tell a slow machine from a slow tracker
     A = np.random.default_rng(1).normal(size=(400, 14, 14))
     cal = []
     for _ in range(rounds):
@@ -122,7 +122,7 @@ def main() -> None:
             cmd += ["--repeat", str(a.repeat)]
         r = json.loads(subprocess.run(cmd, env={**env0, **extra}, check=True, capture_output=True, text=True).stdout)
         print(f"\n{label}  (numpy {r['numpy']}; {'; '.join(r.get('blas', []))}; "
-              f"calibration: 400 14x14 matmuls {r['calibration_us']:.0f} us, DESIGN.md: 75 us idle)")
+              f"calibration: 400 14x14 matmuls {r['calibration_us']:.0f} us)")
         print(f"{'tracks':>7} {'best us/frame':>14} {'median':>9} {'cpu best':>9} {'us/track-frame':>15}"
               "   split of one run (mix/predict/fuse/update, us)")
         for T, v in r["results"].items():

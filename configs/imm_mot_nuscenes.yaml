@@ -1,5 +1,5 @@
 # IMM-MOT, the paper's full method (DBSE + IMM + DW) on nuScenes / CenterPoint detections.
-# Values from the paper and its official code (DESIGN.md section 4). Every key left out
+# Values from the paper and its official code. Every key left out
 # keeps its default; `immmot track --set key=value` overrides any key.
 preprocess:
   dbse:

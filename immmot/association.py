@@ -40,7 +40,7 @@ so the candidate search, the reach bound, the metrics (:mod:`immmot.geometry`) a
 around the solver run compiled (numba; ``IMMMOT_NUMBA=0`` selects the numpy references, which give
 the same pairs, matches and costs), and what the config fixes is derived once (:class:`_Plan`).
 
-Per-class defaults (DESIGN.md section 4, the official ``first_thre`` / ``category_metrics``):
+Per-class defaults (the paper and the official ``first_thre`` / ``category_metrics``):
 bicycle 1.55, bus 1.34 (giou_bev), car 1.31, motorcycle 1.44, pedestrian 1.69, trailer 1.25,
 truck 1.21, all giou_3d except bus.
 """

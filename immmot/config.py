@@ -1,6 +1,6 @@
 """The tracker's configuration: one frozen dataclass tree, loaded from configs/*.yaml.
 
-Layout (every section optional; what is left out keeps the defaults of DESIGN.md §4)::
+Layout (every section optional; what is left out keeps the defaults: the paper's and its official code's)::
 
     preprocess:   DBSE, score filter, NMS            (immmot.preprocess.PreprocessConfig)
     motion:
@@ -37,7 +37,7 @@ from immmot.state import MODEL_NAMES
 
 ModelName = Literal["CV", "CA", "CTRV", "CTRA"]
 
-# The Poly-MOT baseline's single model per class (DESIGN.md §4; CTRA stands in for the
+# The Poly-MOT baseline's single model per class (CTRA stands in for the
 # bicycle model of two-wheelers, which the unified state does not carry).
 _SINGLE_MODEL: dict[str, str] = {
     "bicycle": "CTRA", "bus": "CTRA", "car": "CTRA", "motorcycle": "CTRA",

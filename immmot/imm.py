@@ -141,7 +141,8 @@ class IMMConfig:
 
 
 def default_imm_config(class_name: str) -> IMMConfig:
-    """DESIGN.md section 4: IMM for bicycle, bus, car, motorcycle, truck; CTRA for pedestrian, CA for trailer."""
+    """As the paper and its official code: IMM for bicycle, bus, car, motorcycle, truck; CTRA for pedestrian,
+    CA for trailer."""
     initial = {
         "bicycle": (0.01, 0.01, 0.01, 0.97),
         "bus": (0.01, 0.01, 0.03, 0.95),

@@ -244,7 +244,7 @@ class LifecycleConfig:
         return "track" if self.kind == "confidence" else "last_det"
 
 
-# Per-class defaults, DESIGN.md section 4 and the official config (life_cycle, output).
+# Per-class defaults: the paper and the official config (life_cycle, output).
 _DEFAULT_KIND = {"bicycle": "count", "bus": "dw", "car": "dw", "motorcycle": "count",
                  "pedestrian": "dw", "trailer": "dw", "truck": "count"}
 # DW thresholds: paper for bus/car/pedestrian/trailer; the official config's values for the others.
@@ -258,7 +258,7 @@ _DEFAULT_PUNISH = {"bicycle": 1, "bus": 1, "car": 0, "motorcycle": 1, "pedestria
 
 
 def default_lifecycle_config(class_name: str) -> LifecycleConfig:
-    """The paper's / official lifecycle of ``class_name`` (DESIGN.md section 4)."""
+    """The paper's / official lifecycle of ``class_name``."""
     if class_name not in CLASS_INDEX:
         raise ConfigError(f"lifecycle: unknown class {class_name!r}; expected one of {', '.join(TRACKING_CLASSES)}")
     active, tentative = _DEFAULT_DW[class_name]

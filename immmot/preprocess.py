@@ -17,7 +17,7 @@ measure from whatever ``sensor_xyz`` the caller passes, normally the LiDAR
 ``d >= d_min`` (1 m by default) so the power form stays finite (``d^-alpha`` blows up at 0)
 and bounded by ``1 + beta``.
 
-Defaults (DESIGN.md section 4, the official ``dbse.py``): car and trailer power (0.01, 0.1),
+Defaults (the paper and the official ``dbse.py``): car and trailer power (0.01, 0.1),
 bus exp_sq (70, 0.1), bicycle exp_sq (90, 0.2), motorcycle, pedestrian and truck off.
 
 Score filter: a detection is kept when its (enhanced) score is strictly above its class
@@ -97,7 +97,7 @@ def _frozen(d: dict) -> Mapping:
 @dataclass(frozen=True, kw_only=True)
 class DBSEConfig:
     """Distance-Based Score Enhancement. ``classes`` may name some classes only, and some fields
-    only: what is left out keeps the defaults of DESIGN.md section 4."""
+    only: what is left out keeps the paper's defaults."""
 
     enabled: bool = True
     distance: Literal["3d", "bev"] = "3d"

@@ -1,6 +1,6 @@
 """The IMM-MOT tracker: one ``step(frame) -> FrameReport`` per key frame.
 
-Data flow of a step (DESIGN.md §1)::
+Data flow of a step::
 
     preprocess  DBSE -> score filter -> NMS                         (immmot.preprocess)
     predict     IMM mixing -> per-model prediction -> fused boxes   (immmot.imm)

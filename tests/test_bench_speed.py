@@ -72,7 +72,7 @@ def test_quick_run_writes_every_figure(quick_run):
     assert [p["before"] for p in pr][:2] == ["core pipeline", "per-track baseline"] and pr[-1]["before"] == "end"
     assert all(_positive(p["probe_ms_per_frame"]) for p in pr)
 
-    td = r["target_density"]  # issue 3's "about 200 raw detections per frame"
+    td = r["target_density"]  # "about 200 raw detections per frame"
     assert 190 <= td["run"]["raw_dets"] <= 210 and td["run"]["kept_dets"] < td["run"]["raw_dets"]
     assert _positive(td["run"]["fps"]) and _positive(td["run"]["live_tracks"])
 
@@ -106,7 +106,7 @@ def test_quick_run_markdown_and_plots(quick_run):
                     "## Scaling with scenes", "## Peak memory"):
         assert heading in md
     assert md.count("|---|") >= 6  # one table per section
-    assert "issue 3's target" in md and "## Machine state during the run" in md
+    assert "target density: " in md and "## Machine state during the run" in md
     for name in ("scaling_objects.png", "scaling_workers.png"):
         data = (out / name).read_bytes()
         assert data[:8] == PNG and len(data) > 1000

@@ -13,7 +13,7 @@ CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 
 
 def test_paper_yaml_is_the_default_config() -> None:
-    """configs/imm_mot_nuscenes.yaml spells out DESIGN.md §4; the code's defaults must agree with it."""
+    """configs/imm_mot_nuscenes.yaml spells out the paper's parameters; the code's defaults must agree with it."""
     assert load_tracker_config(CONFIGS / "imm_mot_nuscenes.yaml") == TrackerConfig()
 
 

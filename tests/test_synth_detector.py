@@ -563,7 +563,7 @@ def test_malformed_lines_raise_input_error(tmp_path: Path, bad_line: str, needle
 @pytest.mark.skipif(not REAL_ROOT.is_dir(), reason="real CenterPoint detections not present")
 def test_real_stats_match_published_readme_figures() -> None:
     real = real_detection_stats()
-    # figures from /work/shared/data/nuscenes-centerpoint/README.md
+    # figures from the README of the shared data's nuscenes-centerpoint/ folder
     assert real["n_frames"] == 400
     assert abs(real["boxes_per_frame_all"] - 141) < 2
     assert abs(real["boxes_per_frame_tracking"] - 85) < 2

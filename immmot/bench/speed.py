@@ -12,11 +12,11 @@ One run measures, on frames preloaded into memory (file reading excluded), only 
   path on a few frames;
 * scaling with objects per frame (hand-built frames, :func:`scaling_frames`) and with scenes tracked
   in parallel processes (1 .. cores workers, one scene each, repeated; throughput over all);
-* issue 3's target density (about 200 raw detections per frame): hand-built frames of 30 objects plus
+* a target density of about 200 raw detections per frame: hand-built frames of 30 objects plus
   low-score clutter (:func:`target_frames`);
-* real density: the real CenterPoint detections of /work/shared/data/nuscenes-centerpoint (10 nuScenes
-  val scenes, ego frame, identity pose, 2 Hz; no velocity is measured: ``velocity: false`` as for
-  KITTI);
+* real density: the real CenterPoint detections in the shared data folder's nuscenes-centerpoint/
+  (:func:`immmot.paths.shared_data_dir`; 10 nuScenes val scenes, ego frame, identity pose, 2 Hz;
+  no velocity is measured: ``velocity: false`` as for KITTI);
 * peak memory of a full run of the demo world (a child process: ``ru_maxrss``, and the tracemalloc
   peak of the tracking part).
 
@@ -70,7 +70,7 @@ def settings(quick: bool) -> dict:
                 worker_sweeps=2, real_scenes=10, memory=True, max_workers=cores, **_TARGET)
 
 
-# Issue 3's target density: "about 200 raw detections per frame": 30 objects (10 % missed) and, to make up
+# The target density, "about 200 raw detections per frame": 30 objects (10 % missed) and, to make up
 # the 200, clutter boxes in the low-score tail of a raw detector output (scores 0.02-0.12: under the score
 # filter of car, pedestrian, bicycle, motorcycle; bus, truck and trailer filter at 0 / 0.1, so theirs start tracks)
 _TARGET = dict(target_objects=30, target_raw=200, target_clutter_score=(0.02, 0.12), target_frames=40)
@@ -529,7 +529,7 @@ def markdown(res: dict) -> str:
     td = res.get("target_density")
     if td:
         r = td["run"]
-        L.append(f"| issue 3's target: {td['objects']} objects + low-score clutter | {r['frames']} | {r['raw_dets']:.1f} "
+        L.append(f"| target density: {td['objects']} objects + low-score clutter | {r['frames']} | {r['raw_dets']:.1f} "
                  f"| {r['kept_dets']:.1f} | {r['live_tracks']:.1f} | {r['fps']:.1f} | {r['ms_per_frame']:.2f} |")
     rd = res["real_density"]
     if rd.get("available"):
@@ -762,7 +762,7 @@ def _real(res: dict, cfg, S: dict, echo: Callable) -> None:
 
 
 def target_frames(S: dict) -> list:
-    """Hand-built frames at issue 3's target density (:data:`_TARGET`): ``target_raw`` boxes per frame."""
+    """Hand-built frames at the target density (:data:`_TARGET`): ``target_raw`` boxes per frame."""
     n = S["target_objects"]
     seen = round(0.9 * n)
     return scaling_frames(n, S["target_frames"], clutter=S["target_raw"] - seen,
