@@ -1167,8 +1167,7 @@ class _SceneEnd:
             lines.append("No track of this scene was confirmed, reported or matched to ground truth.")
         else:
             ser, t = data
-            died = {k: (v[0], v[1]) for k, v in scene.died.items()}
-            picks = _pick_focus(ser.ids, t["lab"], t["mu"], ser.frame_no, t["gt_yaw"], t["matched"], died,
+            picks = _pick_focus(ser.ids, t["lab"], t["mu"], ser.frame_no, t["gt_yaw"], t["matched"], scene.died,
                                 sink.model_names)
             for kind, pick in picks.items():
                 if pick is None:
@@ -1246,7 +1245,7 @@ class _SceneSeries:
 
 
 def _pick_focus(ids: np.ndarray, lab: np.ndarray, mu: np.ndarray, frame_no: np.ndarray, gt_yaw: np.ndarray,
-                matched: np.ndarray, died: dict[int, tuple[int, str]],
+                matched: np.ndarray, died: dict[int, tuple],
                 model_names: tuple[str, ...]) -> dict[str, tuple[int, str] | None]:
     """The two tracks of a scene shown in the default blueprint (rows sorted by track, then frame).
 
@@ -1255,7 +1254,7 @@ def _pick_focus(ids: np.ndarray, lab: np.ndarray, mu: np.ndarray, frame_no: np.n
     20 degrees): the case where the turn models (CTRV, CTRA) should take over. Without a
     turning one, the track whose model probabilities move most after its first 3 frames.
     ``died``: the track with the most detections among those that died in the scene,
-    preferring a death by the DW score.
+    preferring a death by the DW score (``died``: track id -> (frame, reason, ...), as the scene keeps it).
     """
     starts, ends = _track_runs(ids)
     car = TRACKING_CLASSES.index("car")
