@@ -1,5 +1,6 @@
 # Two entry points for a fresh machine (see README):  make demo   |   make test
-# `make install` builds .venv once: the project with its declared dependencies, then
+# `make install` builds .venv once: the project with its declared dependencies and its test and
+# scale extras (pytest with xdist; Ray and Optuna for `immmot sweep`), then
 # nuscenes-devkit 1.2.0 without its own dependency list (its numpy<2 pin conflicts with
 # rerun-sdk; pyproject.toml declares what the devkit needs instead), then compiles the tracker's
 # numba kernels into numba's on-disk cache (python -m immmot.warmup), so that the first demo
@@ -15,7 +16,7 @@ install: $(VENV)/.installed
 $(VENV)/.installed: pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q -e '.[test,scale]'
 	$(BIN)/pip install -q --no-deps $(DEVKIT)
 	$(BIN)/python -c "import nuscenes.eval.tracking.evaluate, rerun, numpy; assert int(numpy.__version__.split('.')[0]) >= 2"
 	$(BIN)/python -m immmot.warmup
