@@ -36,10 +36,15 @@ class Progress:
         self.t0 = time.perf_counter()
 
     def update(self, frame: Frame) -> None:
-        self.frames += 1
-        if frame.scene != self._scene:
-            self._scene = frame.scene
+        self.advance(1, frame.scene)
+
+    def advance(self, frames: int, scene: str, *, new_scene: bool | None = None) -> None:
+        """``frames`` more frames tracked, the last of them of ``scene`` (a new scene when it differs from
+        the previous call's, unless ``new_scene`` says; scene-parallel runs say)."""
+        self.frames += frames
+        if new_scene if new_scene is not None else scene != self._scene:
             self.scenes += 1
+        self._scene = scene
         now = time.perf_counter()
         if self.enabled and (now - self._last > 0.2 or self.frames == self.total):
             self._last = now
@@ -60,6 +65,17 @@ class RunStats:
     seconds_tracking: float = 0.0  # inside Tracker.step only
     seconds_sinks: float = 0.0
     stage_ms: dict[str, float] = field(default_factory=dict)
+    first_id: int = 0  # the id of the run's first track
+    next_id: int = 0  # the id the next track would have got: next_id - first_id tracks were born
+
+    def add(self, other: RunStats) -> None:
+        """Counts and times of ``other`` (a run over other scenes) added to these; ids and wall time left alone."""
+        self.frames += other.frames
+        self.scenes += other.scenes
+        self.seconds_tracking += other.seconds_tracking
+        self.seconds_sinks += other.seconds_sinks
+        for k, v in other.stage_ms.items():
+            self.stage_ms[k] = self.stage_ms.get(k, 0.0) + v
 
     @property
     def fps(self) -> float:
@@ -71,10 +87,11 @@ class RunStats:
 
 
 def run_tracker(frames: Iterable[Frame], cfg: TrackerConfig, sinks: list[Sink], *,
-                progress: Progress | None = None) -> RunStats:
-    """Track every frame, hand each report to every sink; sinks are closed even on errors."""
-    tracker = Tracker(cfg)
-    st = RunStats()
+                progress: Progress | None = None, first_id: int = 0) -> RunStats:
+    """Track every frame, hand each report to every sink; sinks are closed even on errors.
+    ``first_id``: the id of the first track born (:class:`immmot.tracker.Tracker`)."""
+    tracker = Tracker(cfg, first_id=first_id)
+    st = RunStats(first_id=first_id, next_id=first_id)
     scenes: set[str] = set()
     t0 = time.perf_counter()
     try:
@@ -93,6 +110,7 @@ def run_tracker(frames: Iterable[Frame], cfg: TrackerConfig, sinks: list[Sink], 
             if progress is not None:
                 progress.update(frame)
     finally:
+        st.next_id = tracker.next_id
         for s in sinks:
             s.close()
         if progress is not None:

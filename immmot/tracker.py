@@ -134,9 +134,11 @@ class IMMBackend(Protocol):
 class Tracker:
     """IMM-MOT over a stream of frames; scenes are tracked independently."""
 
-    def __init__(self, cfg: TrackerConfig | None = None, *, imm_backend: IMMBackend | None = None) -> None:
+    def __init__(self, cfg: TrackerConfig | None = None, *, imm_backend: IMMBackend | None = None,
+                 first_id: int = 0) -> None:
         """``imm_backend``: None (the default) runs the vectorised IMM of :mod:`immmot.filter.cycle`; otherwise
-        the filter that owns the per-track state (:class:`IMMBackend`)."""
+        the filter that owns the per-track state (:class:`IMMBackend`). ``first_id``: the id of the first track
+        born (scene-parallel runs start a scene's tracker where the scenes before it left off)."""
         self.cfg = cfg or TrackerConfig()
         self._p = _params(self.cfg)
         self._imm = imm_backend
@@ -145,9 +147,16 @@ class Tracker:
         self._lc_cfg = self.cfg.lifecycle.effective()
         self._thresholds = {c: (l.dw.active, l.dw.tentative) for c, l in self._lc_cfg.items() if l.kind == "dw"}
         self._max_gap = self.cfg.stream.max_gap_s
-        self._next_id = 0
+        if isinstance(first_id, bool) or int(first_id) != first_id or first_id < 0:
+            raise ValueError(f"first_id must be an integer >= 0, got {first_id!r}")
+        self._next_id = int(first_id)
         self.scene: str | None = None
         self._reset()
+
+    @property
+    def next_id(self) -> int:
+        """The id the next track born will get (``first_id`` + the tracks born so far)."""
+        return self._next_id
 
     # ------------------------------------------------------------------ state
 

@@ -223,6 +223,8 @@ def track(
         help="KITTI: comma-separated classes to track, of Car,Pedestrian,Cyclist (default: all whose folders exist).")] = None,
     seqs: Annotated[Optional[str], typer.Option(help="KITTI: comma-separated sequences (default: all found).")] = None,
     seed: Annotated[int, typer.Option(help="Seed of --simulate-detections.")] = 0,
+    workers: Annotated[int, typer.Option(
+        help="Scenes tracked in parallel processes (the same results as 1; recordings need --rrd-per-scene).")] = 1,
     force: Annotated[bool, typer.Option(help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Track a source (nuScenes dataroot, Argoverse 2 log or KITTI detection files): tracks, recording, metrics."""
@@ -259,8 +261,8 @@ def track(
         config = config or TRACKER_CONFIG
         cfg = load_tracker_config(config, overrides)
         source = sources.NuScenesSource(dataroot, version, split, detections, config_label=str(config), sweeps=sweeps)
-    run_pipeline(source, cfg, out, recording=recording, evaluate=evaluate_, force=force, echo=typer.echo,
-                 warn=lambda s: typer.echo(s, err=True))
+    run_pipeline(source, cfg, out, recording=recording, evaluate=evaluate_, force=force, workers=workers,
+                 echo=typer.echo, warn=lambda s: typer.echo(s, err=True))
 
 
 def _csv(text: str | None) -> list[str] | None:

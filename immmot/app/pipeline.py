@@ -25,7 +25,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Literal, Protocol
+from typing import Callable, Collection, Iterator, Literal, Protocol
 
 from immmot.config.tree import TrackerConfig
 from immmot.errors import InputError
@@ -71,7 +71,11 @@ class Source(Protocol):
     def describe(self) -> list[str]:
         """Lines about the inputs, printed once they are all read and valid."""
 
-    def frames(self, load_points: bool) -> Iterator[Frame]: ...
+    def scene_sizes(self) -> list[tuple[str, int]]:
+        """(name, frames) of every scene, in tracking order (the units of a scene-parallel run)."""
+
+    def frames(self, load_points: bool, only: Collection[int] | None = None) -> Iterator[Frame]:
+        """The frames, in order; ``only``: those of these scenes (positions in :meth:`scene_sizes`)."""
 
     def results_writer(self) -> ResultsWriter: ...
 
@@ -142,13 +146,28 @@ def check_results_path(out: Path, force: bool, *, folder: bool) -> None:
     check_writable(out, "results")
 
 
-def speed_line(stats: RunStats) -> str:
-    """One line: frames, scenes and the tracker's speed per stage."""
+def speed_line(stats: RunStats, workers: int = 1) -> str:
+    """One line: frames, scenes and the tracker's speed per stage (with workers: per worker)."""
     per = {k: v / max(stats.frames, 1) for k, v in stats.stage_ms.items()}
     stages = ", ".join(f"{k} {per[k]:.2f}" for k in ("preprocess", "predict", "associate", "update", "lifecycle")
                        if k in per)
+    where = "in the tracker" if workers == 1 else f"in each tracker ({workers} worker processes)"
     return (f"tracked {stats.frames} frames in {stats.scenes} scenes: {stats.fps:.0f} frames/s overall, "
-            f"{stats.fps_tracking:.0f} frames/s in the tracker (ms/frame: {stages})")
+            f"{stats.fps_tracking:.0f} frames/s {where} (ms/frame: {stages})")
+
+
+def _check_workers(workers: int, rec: RecordingOptions) -> None:
+    """``--workers``: a positive count; with more than one, recordings only as one file per scene."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError(f"--workers must be an integer >= 1, got {workers!r}")
+    if workers == 1:
+        return
+    if rec.connect is not None:
+        raise InputError("--workers N > 1 cannot stream to one live viewer (--connect): track with --workers 1, "
+                         "or write one recording per scene with --rrd FOLDER --rrd-per-scene")
+    if rec.rrd is not None and not rec.per_scene:
+        raise InputError(f"{rec.rrd}: with --workers N > 1 every scene is recorded in a file of its own: "
+                         "add --rrd-per-scene (--rrd then names a folder)")
 
 
 def _check_outputs(source: Source, writer: ResultsWriter, out: Path, rec: RecordingOptions, evaluate: bool,
@@ -184,17 +203,20 @@ def _shown(exc: OutputError, staged_rrd: Path | None, staged_dir: Path | None, r
 
 
 def track(source: Source, cfg: TrackerConfig, out: str | Path, *, recording: RecordingOptions = RecordingOptions(),
-          evaluate: bool = False, force: bool = False, progress: bool | None = None,
+          evaluate: bool = False, force: bool = False, progress: bool | None = None, workers: int = 1,
           echo: Callable[[str], None] = print, warn: Callable[[str], None] | None = None) -> TrackRun:
     """Track ``source`` with ``cfg``; write its results at ``out`` (and metrics, and a recording).
 
-    ``progress``: the one-line progress display (None: on a terminal only); ``echo``: where
-    the report lines go; ``warn``: where the ``warning:`` lines go (default ``echo``)."""
+    ``workers``: scenes tracked in parallel processes (:mod:`immmot.app.parallel`: the same
+    results as one process); ``progress``: the one-line progress display (None: on a terminal
+    only); ``echo``: where the report lines go; ``warn``: where the ``warning:`` lines go
+    (default ``echo``)."""
     from viewer.cli_support import make_sink, needs_points, recording_summary
 
     out = Path(out)
     rec = recording
     writer = source.results_writer()
+    _check_workers(workers, rec)
     _check_outputs(source, writer, out, rec, evaluate, force)
     for line in source.describe():  # inputs are all read and valid: report them
         (warn or echo)(line) if line.startswith("warning:") else echo(line)
@@ -214,19 +236,28 @@ def track(source: Source, cfg: TrackerConfig, out: str | Path, *, recording: Rec
             staged_rrd = temp_name(rec.rrd, "partial")
     sink = None
     done = False
+    workers = min(workers, len(source.scene_sizes())) if workers > 1 else 1
     try:
-        if rec.wanted:
+        if workers > 1:
+            from immmot.app.parallel import track_scenes
+
+            stats, sink = track_scenes(source, cfg, writer, workers=workers, warn=warn or echo, record_dir=staged_dir,
+                                       rec=rec, progress=Progress(source.n_frames, enabled=progress),
+                                       shown=lambda e: _shown(e, staged_rrd, staged_dir, rec.rrd))
+            echo(speed_line(stats, workers))
+        elif rec.wanted:
             sink = make_sink(staged_rrd or staged_dir, connect=rec.connect,
                              points=rec.points, ghosts=rec.ghosts, force=force, per_scene=rec.per_scene,
                              recording_name=rec.name or (rec.rrd.stem if staged_rrd is not None else source.name),
                              frame_rate=source.frame_rate)
-        frames = source.frames(needs_points(sink))
-        try:
-            stats = run_tracker(frames, cfg, [writer] + ([sink] if sink else []) + [TimeGapWarnings(warn or echo)],
-                                progress=Progress(source.n_frames, enabled=progress))
-        except OutputError as exc:
-            raise _shown(exc, staged_rrd, staged_dir, rec.rrd) from None
-        echo(speed_line(stats))
+        if workers == 1:
+            frames = source.frames(needs_points(sink))
+            try:
+                stats = run_tracker(frames, cfg, [writer] + ([sink] if sink else []) + [TimeGapWarnings(warn or echo)],
+                                    progress=Progress(source.n_frames, enabled=progress))
+            except OutputError as exc:
+                raise _shown(exc, staged_rrd, staged_dir, rec.rrd) from None
+            echo(speed_line(stats))
         built = work / out.name
         with writing(out, "results"):
             writer.write(built)

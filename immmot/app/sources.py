@@ -7,11 +7,12 @@ evaluation. Nothing here tracks, records or moves files: the pipeline does that,
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import time
 from pathlib import Path
-from typing import Iterable, Iterator
+from typing import Collection, Iterable, Iterator
 
 from immmot.app.pipeline import Evaluation
 from immmot.config.combine import combine_class_configs
@@ -59,13 +60,21 @@ class NuScenesSource:
         return [f"warning: {self.detections_path}: {len(self._missing)} of {self.n_frames} samples of split "
                 f"{self.split} have no detections (first: {self._missing[0]}); they are tracked as empty frames"]
 
-    def frames(self, load_points: bool) -> Iterator[Frame]:
-        from immmot.data.nuscenes.reader import iter_frames
+    @functools.cached_property
+    def _split(self):
+        from immmot.data.nuscenes.reader import SplitFrames
+
+        return SplitFrames(self.dataroot, self.version, self.split)
+
+    def scene_sizes(self) -> list[tuple[str, int]]:
+        return self._split.scene_sizes()
+
+    def frames(self, load_points: bool, only: Collection[int] | None = None) -> Iterator[Frame]:
         from immmot.io.prefetch import prefetch
 
         # point clouds are read a few frames ahead on a thread (I/O and numpy release the GIL)
-        return prefetch(iter_frames(self.dataroot, self.version, self.split, self.dets, load_points=load_points,
-                                    sweeps=self.sweeps), depth=4 if load_points else 0)
+        return prefetch(self._split.frames(self.dets, load_points=load_points, sweeps=self.sweeps, only=only),
+                        depth=4 if load_points else 0)
 
     def results_writer(self) -> TrackingResults:
         return TrackingResults({**NUSCENES_META, "tracker": TRACKER_NAME, "config": self.config_label})
@@ -134,8 +143,12 @@ class KittiSource:
         return [f"loaded {self.n_detections} detections over {self.n_frames} frames of {len(self.sequences)} "
                 f"sequences in {self.load_seconds:.2f} s"]
 
-    def frames(self, load_points: bool) -> Iterator[Frame]:
-        return (fr for s in self.sequences for fr in s.frames())
+    def scene_sizes(self) -> list[tuple[str, int]]:
+        return [(s.name, s.n_frames) for s in self.sequences]
+
+    def frames(self, load_points: bool, only: Collection[int] | None = None) -> Iterator[Frame]:
+        seqs = self.sequences if only is None else [self.sequences[i] for i in sorted(only)]
+        return (fr for s in seqs for fr in s.frames())
 
     def results_writer(self):
         from immmot.data.kitti.results import KittiResults
@@ -211,9 +224,14 @@ class Av2Source:
     def describe(self) -> list[str]:
         return list(self._lines)
 
-    def frames(self, load_points: bool) -> Iterator[Frame]:
+    def scene_sizes(self) -> list[tuple[str, int]]:
+        return [(self.av2.log_id, len(self.av2))]
+
+    def frames(self, load_points: bool, only: Collection[int] | None = None) -> Iterator[Frame]:
         from immmot.data.av2.log import iter_frames
 
+        if only is not None and 0 not in only:
+            return iter(())
         return iter_frames(self.av2, self.dets, load_points=load_points)
 
     def results_writer(self) -> TrackingResults:

@@ -39,7 +39,8 @@ class KittiResults:
     def __init__(self, P2: dict[str, np.ndarray], image_size: tuple[int, int] = KITTI_IMAGE_SIZE) -> None:
         self.P2 = P2
         self.image_size = image_size
-        self.lines: dict[str, list[str]] = {s: [] for s in P2}
+        # per sequence, per frame with written boxes: (frame, track ids, the line's other fields)
+        self.rows: dict[str, list[tuple[int, np.ndarray, list[tuple]]]] = {s: [] for s in P2}
         self.written = 0
         self.hidden = 0
 
@@ -55,22 +56,33 @@ class KittiResults:
         h, w, l, x, y, z, ry = zup_to_camera(box)  # noqa: E741
         bb, vis = image_boxes(self.P2[seq], h, w, l, x, y, z, ry, self.image_size)
         alpha = observation_angle(x, z, ry)
-        order = np.argsort(ids, kind="stable")
-        out = self.lines[seq]
-        for i in order:
-            if not vis[i]:
-                self.hidden += 1
-                continue
-            out.append(format_tracking_line(f, int(ids[i]), KITTI_CLASS_OF_LABEL[int(labels[i])], alpha[i], bb[i],
-                                            h[i], w[i], l[i], x[i], y[i], z[i], ry[i], score[i]))
-            self.written += 1
+        order = [i for i in np.argsort(ids, kind="stable") if vis[i]]
+        self.hidden += len(r) - len(order)
+        if not order:
+            return
+        self.written += len(order)
+        self.rows[seq].append((f, ids[order], [(KITTI_CLASS_OF_LABEL[int(labels[i])], alpha[i], bb[i], h[i], w[i],
+                                                l[i], x[i], y[i], z[i], ry[i], score[i]) for i in order]))
 
     def close(self) -> None:
         pass
 
+    def merge(self, other: KittiResults, id_offset: int = 0) -> None:
+        """Append the frames of ``other`` (a run over later sequences) with its track ids shifted by ``id_offset``."""
+        for seq, rows in other.rows.items():
+            if rows:
+                self.rows[seq] += [(f, ids + id_offset, fields) for f, ids, fields in rows]
+        self.written += other.written
+        self.hidden += other.hidden
+
+    def lines(self, seq: str) -> list[str]:
+        """The result lines of one sequence, in frame order, ids ascending within a frame."""
+        return [format_tracking_line(f, int(i), *fields) for f, ids, row in self.rows[seq]
+                for i, fields in zip(ids, row)]
+
     def write(self, folder: Path) -> None:
         """One ``<seq>.txt`` per sequence into ``folder`` (empty sequences give empty files)."""
         folder.mkdir(parents=True, exist_ok=True)
-        for seq, lines in self.lines.items():
+        for seq in self.rows:
             with open(folder / f"{seq}.txt", "w", encoding="utf-8") as f:
-                f.write("".join(line + "\n" for line in lines))
+                f.write("".join(line + "\n" for line in self.lines(seq)))

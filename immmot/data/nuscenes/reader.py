@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from itertools import chain
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -357,19 +357,48 @@ def iter_frames(dataroot: str | Path, version: str, split: str, detections: Mapp
     :class:`InputError`; table and split errors are raised by this call, not on first
     iteration.
     """
+    _check_sweeps(sweeps)
+    return SplitFrames(dataroot, version, split, with_gt=with_gt).frames(detections, load_points=load_points,
+                                                                        sweeps=sweeps)
+
+
+def _check_sweeps(sweeps: object) -> None:
     if isinstance(sweeps, bool) or not isinstance(sweeps, int) or sweeps < 0:
         raise InputError(f"sweeps must be an integer >= 0, got {sweeps!r}")
-    names = split_scenes(dataroot, version, split)
-    scene_table = load_tables(dataroot, version, ("scene",))["scene"]
-    check_records(_version_dir(dataroot, version) / "scene.json", scene_table, "scene")
-    by_name = {s["name"]: s for s in scene_table}
-    missing = [n for n in names if n not in by_name]
-    if missing:
-        raise InputError(f"split {split!r}: {len(missing)} of its {len(names)} scenes are not in "
-                         f"{Path(dataroot) / version / 'scene.json'} (e.g. {', '.join(missing[:5])})")
-    scenes = [by_name[n] for n in names]
-    idx = _build_index(dataroot, version, scenes, with_gt)
-    return _frames(idx, scenes, detections, load_points, sweeps, with_gt)
+
+
+class SplitFrames:
+    """The records of one split's scenes, read and checked once; its frames, of every scene or of some.
+
+    Built before the first frame (every table and split error is raised here); a scene-parallel
+    run builds it once in the parent and each worker reads the frames of its own scenes from it."""
+
+    def __init__(self, dataroot: str | Path, version: str, split: str, *, with_gt: bool = True) -> None:
+        names = split_scenes(dataroot, version, split)
+        scene_table = load_tables(dataroot, version, ("scene",))["scene"]
+        check_records(_version_dir(dataroot, version) / "scene.json", scene_table, "scene")
+        by_name = {s["name"]: s for s in scene_table}
+        missing = [n for n in names if n not in by_name]
+        if missing:
+            raise InputError(f"split {split!r}: {len(missing)} of its {len(names)} scenes are not in "
+                             f"{Path(dataroot) / version / 'scene.json'} (e.g. {', '.join(missing[:5])})")
+        self.scenes = [by_name[n] for n in names]
+        self.with_gt = with_gt
+        self._idx = _build_index(dataroot, version, self.scenes, with_gt)
+
+    def scene_sizes(self) -> list[tuple[str, int]]:
+        """(name, samples) of every scene of the split, in tracking order."""
+        counts: dict[str, int] = defaultdict(int)
+        for s in self._idx.sample.values():
+            counts[s["scene_token"]] += 1
+        return [(s["name"], counts[s["token"]]) for s in self.scenes]
+
+    def frames(self, detections: Mapping[str, Detections] | None, *, load_points: bool = False, sweeps: int = 0,
+               only: Collection[int] | None = None) -> Iterator[Frame]:
+        """The key frames (see :func:`iter_frames`); ``only``: of these scenes (positions in :attr:`scenes`)."""
+        _check_sweeps(sweeps)
+        scenes = self.scenes if only is None else [self.scenes[i] for i in sorted(only)]
+        return _frames(self._idx, scenes, detections, load_points, sweeps, self.with_gt)
 
 
 def _frames(idx: _Index, scenes: list[dict], detections: Mapping[str, Detections] | None,

@@ -39,6 +39,7 @@ file, the sample token / record index and the field.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -540,6 +541,13 @@ class TrackingResults:
 
     def close(self) -> None:
         pass
+
+    def merge(self, other: TrackingResults, id_offset: int = 0) -> None:
+        """Append the frames of ``other`` (a run over later scenes) with its track ids shifted by ``id_offset``."""
+        for token, tb in other.results.items():
+            if token in self.results:
+                raise ValueError(f"sample {token} is in both results being merged")
+            self.results[token] = dataclasses.replace(tb, track_id=tb.track_id + id_offset) if id_offset else tb
 
     def write(self, path: str | os.PathLike, *, overwrite: bool = False) -> WriteStats:
         return write_tracking_results(path, self.results, self.meta, overwrite=overwrite)
