@@ -13,6 +13,7 @@ import dataclasses
 import json
 import os
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -135,8 +136,10 @@ class ScenesSource:
     frame_rate = 2.0
     n_frames = 36
 
-    def __init__(self, fail_scene: int | None = None, die_scene: int | None = None) -> None:
+    def __init__(self, fail_scene: int | None = None, die_scene: int | None = None,
+                 interrupt_mark: Path | None = None) -> None:
         self.fail_scene, self.die_scene = fail_scene, die_scene
+        self.interrupt_mark = interrupt_mark  # the second pass over scene s2 (the recording's) sends the parent a Ctrl-C
 
     def describe(self) -> list[str]:
         return []
@@ -151,6 +154,11 @@ class ScenesSource:
                     raise InputError(f"frame {i}: broken record")
                 if k == self.die_scene and i == 5:
                     os.kill(os.getpid(), signal.SIGKILL)
+                if k == 2 and i == 5 and self.interrupt_mark is not None:
+                    if self.interrupt_mark.exists():
+                        os.kill(os.getppid(), signal.SIGINT)
+                        time.sleep(30)  # the parent terminates this worker
+                    self.interrupt_mark.touch()
                 t = 0.5 * i
                 boxes = np.array([[10 + 10 * t, 0, 0, 1.9, 4.6, 1.7, 0.0], [10 + 10 * t, 8, 0, 1.9, 4.6, 1.7, 0.0]])
                 dets = Detections(boxes, np.tile([10.0, 0.0], (2, 1)), np.array([0.9, 0.8]),
@@ -193,6 +201,23 @@ def test_a_dying_worker_is_reported(tmp_path):
     with pytest.raises(WorkerError, match=r"scene s2: its worker process ended without a result \(signal SIGKILL\)"):
         _run(ScenesSource(die_scene=2), tmp_path / "results.json", 2)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_interrupted_recording_keeps_only_finished_scenes(tmp_path):
+    """Ctrl-C during the recording pass: the workers stop, no results, the finished scenes' recordings in
+    ``rec.partial/`` (whole files, each loadable) and nothing of the unfinished ones."""
+    from rerun.chunk import RrdReader
+
+    out, rec = tmp_path / "out" / "results.json", tmp_path / "out" / "rec"
+    with pytest.raises(KeyboardInterrupt):
+        _run(ScenesSource(interrupt_mark=tmp_path / "mark"), out, 2,
+             recording=RecordingOptions(rrd=rec, per_scene=True, points="none"))
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["rec.partial"]
+    kept = sorted(p.name for p in (tmp_path / "out" / "rec.partial").iterdir())
+    assert kept and set(kept) <= {"s0.rrd", "s0.tracks.rrd", "s1.rrd", "s1.tracks.rrd"}, kept
+    for name in kept:
+        assert list(RrdReader(str(tmp_path / "out" / "rec.partial" / name)).stream().to_chunks()), name
+    assert not [p for p in __import__("multiprocessing").active_children() if p.name.startswith("immmot-scene")]
 
 
 def test_workers_refuse_one_recording_file_and_live_streams(tmp_path):
