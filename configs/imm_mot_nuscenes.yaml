@@ -41,6 +41,8 @@ motion:                            # immmot.filter: CV, CA, CTRV, CTRA on one 14
   #   track (and of what CV / CA / CTRV do not model): std_acc, std_acc_z (m/s^2), std_omega (rad/s), std_vz (m/s).
   # measurement, the detector noise R (this project's): stds of x, y / z / w / l / h (m), vx, vy (m/s),
   #   yaw (rad); velocity: the detector measures vx, vy (false: std_vxy is only the newborn's prior).
+  # models: per-model deviations, {CV: {noise: {...}, measurement: {...}}, ...}: the model's own Q, R and P0
+  #   (what is left out is the class's; sizes, q_size and velocity are the class's for every model).
   classes:
     bicycle:
       imm:
@@ -57,6 +59,7 @@ motion:                            # immmot.filter: CV, CA, CTRV, CTRA on one 14
               std_acc: 1.5, std_acc_z: 0.3, std_omega: 0.5, std_vz: 0.3}
       measurement: {std_xy: 0.2, std_z: 0.1, std_w: 0.1, std_l: 0.15, std_h: 0.1, std_vxy: 0.5, std_theta: 0.2,
                     velocity: true}
+      models: {}
     bus:
       imm: {models: *imm4, markov: *markov, initial: [0.01, 0.01, 0.03, 0.95], mu_floor: 0.001}
       single_model: CTRA
@@ -64,6 +67,7 @@ motion:                            # immmot.filter: CV, CA, CTRV, CTRA on one 14
               std_acc: 1.0, std_acc_z: 0.3, std_omega: 0.2, std_vz: 0.3}
       measurement: {std_xy: 0.5, std_z: 0.2, std_w: 0.2, std_l: 0.6, std_h: 0.2, std_vxy: 0.6, std_theta: 0.1,
                     velocity: true}
+      models: {}
     car:
       imm: {models: *imm4, markov: *markov, initial: [0.04, 0.04, 0.12, 0.80], mu_floor: 0.001}
       single_model: CTRA
@@ -71,6 +75,7 @@ motion:                            # immmot.filter: CV, CA, CTRV, CTRA on one 14
               std_acc: 2.0, std_acc_z: 0.3, std_omega: 0.3, std_vz: 0.3}
       measurement: {std_xy: 0.25, std_z: 0.15, std_w: 0.1, std_l: 0.25, std_h: 0.1, std_vxy: 0.4, std_theta: 0.1,
                     velocity: true}
+      models: {}
     motorcycle:
       imm:
         models: *imm4
@@ -86,6 +91,7 @@ motion:                            # immmot.filter: CV, CA, CTRV, CTRA on one 14
               std_acc: 2.0, std_acc_z: 0.3, std_omega: 0.4, std_vz: 0.3}
       measurement: {std_xy: 0.25, std_z: 0.12, std_w: 0.1, std_l: 0.2, std_h: 0.1, std_vxy: 0.6, std_theta: 0.2,
                     velocity: true}
+      models: {}
     pedestrian:
       imm: {models: [CTRA], markov: [[1.0]], initial: [1.0], mu_floor: 0.001}
       single_model: CTRA
@@ -93,6 +99,7 @@ motion:                            # immmot.filter: CV, CA, CTRV, CTRA on one 14
               std_acc: 1.0, std_acc_z: 0.3, std_omega: 1.0, std_vz: 0.3}
       measurement: {std_xy: 0.15, std_z: 0.1, std_w: 0.08, std_l: 0.08, std_h: 0.1, std_vxy: 0.35, std_theta: 0.4,
                     velocity: true}
+      models: {}
     trailer:
       imm: {models: [CA], markov: [[1.0]], initial: [1.0], mu_floor: 0.001}
       single_model: CA
@@ -100,6 +107,7 @@ motion:                            # immmot.filter: CV, CA, CTRV, CTRA on one 14
               std_acc: 1.0, std_acc_z: 0.3, std_omega: 0.2, std_vz: 0.3}
       measurement: {std_xy: 0.5, std_z: 0.25, std_w: 0.25, std_l: 0.8, std_h: 0.3, std_vxy: 0.7, std_theta: 0.12,
                     velocity: true}
+      models: {}
     truck:
       imm: {models: *imm4, markov: *markov, initial: [0.04, 0.04, 0.42, 0.5], mu_floor: 0.001}
       single_model: CTRA
@@ -107,6 +115,7 @@ motion:                            # immmot.filter: CV, CA, CTRV, CTRA on one 14
               std_acc: 1.0, std_acc_z: 0.3, std_omega: 0.2, std_vz: 0.3}
       measurement: {std_xy: 0.45, std_z: 0.2, std_w: 0.2, std_l: 0.5, std_h: 0.25, std_vxy: 0.6, std_theta: 0.1,
                     velocity: true}
+      models: {}
 
 association:                       # immmot.stages.association: two-stage Hungarian, cost = 1 - metric in [0, 2]
   # per class: a pair is feasible when cost <= threshold (official category_metrics, first_thre)

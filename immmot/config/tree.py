@@ -6,7 +6,8 @@ Layout (every section optional; what is left out keeps the defaults: the paper's
     motion:
       mode:        imm | single                      single = one model per class (the Poly-MOT baseline)
       force_model: null | CV | CA | CTRV | CTRA      every class tracked with this one model
-      classes:     {car: {imm: {...}, single_model: CTRA, noise: {...}, measurement: {...}}, ...}
+      classes:     {car: {imm: {...}, single_model: CTRA, noise: {...}, measurement: {...},
+                          models: {CV: {noise: {...}, measurement: {...}}, ...}}, ...}
     association:  per-class metrics and thresholds   (immmot.stages.association.AssociationConfig)
     lifecycle:
       override:    null | dw | count | confidence    one lifecycle kind for every class
@@ -31,7 +32,7 @@ from __future__ import annotations
 
 import copy
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Literal, Mapping, Optional
@@ -52,14 +53,57 @@ from immmot.state import MODEL_NAMES
 ModelName = Literal["CV", "CA", "CTRV", "CTRA"]
 
 
+SHARED_NOISE_KEYS: frozenset[str] = frozenset({"q_size", "std_w", "std_l", "std_h", "velocity"})
+"""Noise keys one class's models cannot differ in: the box size is one filter per track, shared by every
+model (:mod:`immmot.filter.compact`), and whether the detector measures velocity is the class's."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelNoise:
+    """One motion model's deviations from its class's noise: keys of :class:`MotionNoise` (process noise
+    Q and the priors of P0) and of :class:`MeasurementNoise` (R, and the measured part of P0), except
+    :data:`SHARED_NOISE_KEYS`. What is not given is the class's value.
+
+    ``models: {CV: {noise: {q_acc: 100.0}, measurement: {std_xy: 0.03}}}`` gives CV its own Q (through
+    ``q_acc``), R and P0 (position and velocity variances come from R, ``std_*`` priors from noise),
+    as trackers with one filter tuning per model (the official IMM-MOT code) have."""
+
+    noise: dict[str, float] = field(default_factory=lambda: MappingProxyType({}))
+    measurement: dict[str, float] = field(default_factory=lambda: MappingProxyType({}))
+
+    def __post_init__(self) -> None:
+        for section, cls in (("noise", MotionNoise), ("measurement", MeasurementNoise)):
+            names = {f.name for f in fields(cls)} - SHARED_NOISE_KEYS
+            for k, v in getattr(self, section).items():
+                if k in SHARED_NOISE_KEYS:
+                    raise bad(f"{section}.{k}", "is shared by every model of a class (set it on the class: "
+                                                "the box size is one filter per track)")
+                if k not in names:
+                    raise bad(f"{section}.{k}", f"unknown key (valid keys here: {', '.join(sorted(names))})")
+                check_range(f"{section}.{k}", v, lo=0.0, lo_open=True)
+
+
 @dataclass(frozen=True, kw_only=True)
 class ClassMotion:
-    """Motion settings of one class."""
+    """Motion settings of one class: the IMM, and the noise of its models (``models``: per-model deviations)."""
 
     imm: IMMConfig = field(default_factory=IMMConfig)
     single_model: ModelName = "CTRA"
     noise: MotionNoise = field(default_factory=MotionNoise)
     measurement: MeasurementNoise = field(default_factory=MeasurementNoise)
+    models: dict[str, ModelNoise] = field(default_factory=lambda: MappingProxyType({}))
+
+    def __post_init__(self) -> None:
+        for m in self.models:
+            if m not in MODEL_NAMES:
+                raise bad(f"models.{m}", f"unknown motion model; expected one of {', '.join(MODEL_NAMES)}")
+
+    def model_noise(self, model: str) -> tuple[MotionNoise, MeasurementNoise]:
+        """The noise of one model: the class's, with the model's deviations laid over it."""
+        dev = self.models.get(model)
+        if dev is None:
+            return self.noise, self.measurement
+        return replace(self.noise, **dev.noise), replace(self.measurement, **dev.measurement)
 
 
 def default_class_motion(name: str) -> ClassMotion:
@@ -265,5 +309,5 @@ def load_tracker_config(path: str | Path | None = None, overrides: list[str] | N
     return build_overridden(tracker_config_from_mapping, data, overrides, p)  # errors name a --set or the file
 
 
-__all__ = ["TrackerConfig", "MotionConfig", "ClassMotion", "LifecycleSection", "OutputSection", "StreamSection",
+__all__ = ["TrackerConfig", "MotionConfig", "ClassMotion", "ModelNoise", "LifecycleSection", "OutputSection", "StreamSection",
            "load_tracker_config", "tracker_config_from_mapping", "MODEL_NAMES"]
