@@ -94,6 +94,11 @@ class ClassParams:
 def _params(cfg: TrackerConfig) -> ClassParams:
     imm = stack_arrays([cfg.motion.imm_for(c) for c in TRACKING_CLASSES])
     cm = [cfg.motion.classes[c] for c in TRACKING_CLASSES]
+    deviating = [c for c in TRACKING_CLASSES if cfg.motion.classes[c].models]
+    if deviating:
+        from immmot.errors import ConfigError
+
+        raise ConfigError(f"motion.classes.{deviating[0]}.models: per-model noise is not used by this tracker build")
     return ClassParams(
         PI=imm.markov, mu0=imm.initial, mask=imm.mask, log_floor=imm.log_mu_floor,
         q=noise_table([c.noise for c in cm]),
