@@ -75,34 +75,23 @@ def planned_runs(parts: list[str]) -> list[Run]:
 
 
 def _track_and_score(run: Run, root: str, version: str, split: str, out_dir: str, devkit: bool = False) -> dict:
-    """Worker: track the world's split with ``run`` and score it (the fast evaluation, or the devkit)."""
+    """Worker: track the world's split with ``run`` and score it (the fast evaluation, or the devkit):
+    :func:`immmot.app.sweep.track_and_score`, the function the sweep's trials run too."""
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    from immmot.config.tree import load_tracker_config
-    from immmot.data.nuscenes.reader import iter_frames
-    from immmot.data.nuscenes.results import load_detections
-    from immmot.data.nuscenes.results import TrackingResults
-    from immmot.eval.fast import evaluate as evaluate_fast
-    from immmot.eval.nuscenes import evaluate as evaluate_devkit
-    from immmot.run import run_tracker
+    from immmot.app.sweep import track_and_score
 
-    out = Path(out_dir) / "runs" / run.name
-    out.mkdir(parents=True, exist_ok=True)
-    cfg = load_tracker_config(run.config, list(run.overrides))
-    dets, _ = load_detections(Path(root) / "detections.json")
-    sink = TrackingResults({"use_lidar": True, "config": str(run.config), "overrides": list(run.overrides)})
-    stats = run_tracker(iter_frames(root, version, split, dets), cfg, [sink])
-    res = out / "results.json"
-    sink.write(res, overwrite=True)
-    summ = (evaluate_devkit if devkit else evaluate_fast)(res, root, version, split, out)
-    res.unlink()  # tens of MB per run; metrics_summary.json (and the devkit's metrics_details.json) stay
+    s = track_and_score(root, version, split, Path(root) / "detections.json", run.config, run.overrides,
+                        Path(out_dir) / "runs" / run.name, devkit=devkit,
+                        meta={"use_lidar": True, "config": str(run.config), "overrides": list(run.overrides)})
 
-    def row(m) -> dict:
-        return {k: float(getattr(m, k)) for k in METRICS}
+    def row(m: dict) -> dict:
+        return {k: m[k] for k in METRICS}
 
+    # results.json is removed (tens of MB per run); metrics_summary.json (and the devkit's metrics_details.json) stay
     return {"name": run.name, "config": str(run.config.relative_to(REPO)) if run.config.is_relative_to(REPO)
-            else str(run.config), "overrides": list(run.overrides), "fps": stats.fps_tracking,
-            "eval_seconds": summ.seconds, "overall": row(summ.overall),
-            "per_class": {c: row(m) for c, m in summ.per_class.items()}}
+            else str(run.config), "overrides": list(run.overrides), "fps": s.fps,
+            "eval_seconds": s.eval_seconds, "overall": row(s.overall),
+            "per_class": {c: row(m) for c, m in s.per_class.items()}}
 
 
 def run_accuracy(out: Path, *, scenes: int = 20, seed: int = 11, workers: int = 1, quick: bool = False,
