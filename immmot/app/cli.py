@@ -166,55 +166,19 @@ def synth(
 @app.command("eval")
 @user_errors
 def eval_(
-    results: Annotated[Optional[Path], typer.Argument(help="Tracking results JSON (nuScenes format).")] = None,
-    dataroot: Annotated[Optional[Path], typer.Option(help="nuScenes dataroot.")] = None,
+    results: Annotated[Path, typer.Argument(help="Tracking results JSON (nuScenes format).")],
+    dataroot: Annotated[Path, typer.Option(help="nuScenes dataroot.")],
     version: Annotated[str, typer.Option(help="Dataset version folder.")] = "v1.0-synth",
     split: Annotated[str, typer.Option(help="Split to evaluate.")] = "synth_val",
-    out: Annotated[Optional[Path], typer.Option(
-        help="Folder for the metrics (default: next to the results; KITTI: the results folder).")] = None,
+    out: Annotated[Optional[Path], typer.Option(help="Folder for the devkit's metrics (default: next to results).")] = None,
     verbose: Annotated[bool, typer.Option(help="Show the devkit's own output.")] = False,
     fast: Annotated[bool, typer.Option(
         help="The project's vectorised evaluation (the devkit's metrics, tested equal to it; no details file).")] = False,
-    kitti: Annotated[Optional[Path], typer.Option(
-        help="KITTI: folder of <seq>.txt tracking results (instead of RESULTS and --dataroot).")] = None,
-    labels: Annotated[Optional[Path], typer.Option(help="KITTI: folder of <seq>.txt label files.")] = None,
-    seqs: Annotated[Optional[str], typer.Option(
-        help="KITTI: comma-separated sequences (default: every <seq>.txt of the results folder).")] = None,
-    classes: Annotated[Optional[str], typer.Option(
-        help="KITTI: comma-separated classes of Car,Pedestrian,Cyclist (default: all three).")] = None,
-    force: Annotated[bool, typer.Option(help="KITTI: overwrite an existing kitti_metrics.json.")] = False,
 ) -> None:
-    """Evaluate tracking results: nuScenes (the devkit's AMOTA, AMOTP, MOTA, IDS, ...) or KITTI (--kitti:
-    the 3D-MOT protocol's sAMOTA / AMOTA / AMOTP, and HOTA / CLEAR / Identity on the image boxes)."""
-    from immmot.errors import InputError
-
-    t0 = time.perf_counter()
-    if kitti is not None:
-        from immmot.eval.kitti import METRICS_FILE, evaluate_folders, parse_classes, write_metrics
-        from immmot.io.atomic import check_writable, refuse_existing
-
-        if results is not None or dataroot is not None:
-            raise InputError("--kitti takes the results folder itself: give no RESULTS argument and no --dataroot")
-        if labels is None:
-            raise InputError("--kitti needs --labels (the folder of <seq>.txt KITTI tracking label files)")
-
-        def csv(text: str | None) -> list[str] | None:
-            return [v.strip() for v in text.split(",") if v.strip()] if text is not None else None
-
-        target = (out if out is not None else kitti) / METRICS_FILE
-        parse_classes(csv(classes))
-        refuse_existing(target, force)
-        check_writable(target, "metrics")
-        ev = evaluate_folders(kitti, labels, csv(seqs), csv(classes))
-        for table in ev.tables():
-            typer.echo(table)
-        write_metrics(ev, target, overwrite=force)
-        typer.echo(f"metrics: {target} ({len(ev.sequences)} sequences, evaluated in {time.perf_counter() - t0:.1f} s)")
-        return
-    if results is None or dataroot is None:
-        raise InputError("give RESULTS and --dataroot (nuScenes), or --kitti RESULTS_DIR --labels LABEL_DIR")
+    """Evaluate tracking results with the nuScenes devkit (AMOTA, AMOTP, MOTA, IDS, ...)."""
     from immmot.eval.nuscenes import evaluate, format_summary
 
+    t0 = time.perf_counter()
     if fast:
         from immmot.eval.fast import evaluate as evaluate_fast
 
@@ -264,30 +228,46 @@ def track(
     force: Annotated[bool, typer.Option(help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Track a source (nuScenes dataroot, Argoverse 2 log or KITTI detection files): tracks, recording, metrics."""
-    from immmot.app.pipeline import RecordingOptions, check_results_path
+    from immmot.app import sources
+    from immmot.app.pipeline import RecordingOptions
     from immmot.app.pipeline import track as run_pipeline
-    from immmot.app.sources import SourceOptions, open_source
+    from immmot.config.tree import load_tracker_config
     from immmot.errors import InputError
+    from immmot.app.pipeline import check_results_path
 
-    opts = SourceOptions(dataroot=dataroot, detections=detections, version=version, split=split, config=config,
-                         overrides=tuple(set_ or ()), sweeps=sweeps, av2_log=av2_log,
-                         simulate_detections=simulate_detections, seed=seed, kitti_detections=kitti_detections,
-                         kitti_calib=kitti_calib, kitti_labels=kitti_labels, kitti_classes=_tuple(kitti_classes),
-                         seqs=_tuple(seqs))
-    opts.check()
+    given = [n for n, v in (("--dataroot", dataroot), ("--av2-log", av2_log), ("--kitti-detections", kitti_detections))
+             if v is not None]
+    if len(given) != 1:
+        raise InputError("give exactly one source: --dataroot, --av2-log or --kitti-detections"
+                         + (f" (got {', '.join(given)})" if given else ""))
     if out is None:
         raise InputError("--out is required")
-    check_results_path(out, force, folder=opts.is_kitti)
+    check_results_path(out, force, folder=kitti_detections is not None)
+    overrides = list(set_ or [])
     recording = RecordingOptions(rrd=rrd, connect=connect, points="none" if no_points else points,
                                  ghosts=not no_ghosts, per_scene=rrd_per_scene)
-    source, cfg, _ = open_source(opts, evaluate=evaluate_)
+    if av2_log is not None:
+        config = config or preset("av2.yaml")
+        cfg = load_tracker_config(config, overrides)
+        source = sources.Av2Source(av2_log, detections=detections, simulate=simulate_detections, seed=seed,
+                                   config_label=str(config))
+    elif kitti_detections is not None:
+        source = sources.KittiSource(kitti_detections, calib=kitti_calib, labels=kitti_labels, split=split,
+                                     seqs=_csv(seqs), classes=_csv(kitti_classes), evaluate=evaluate_)
+        cfg = sources.kitti_config(source.layout.classes, config, overrides)
+    else:
+        if detections is None:
+            raise InputError("--detections is required with --dataroot")
+        config = config or TRACKER_CONFIG
+        cfg = load_tracker_config(config, overrides)
+        source = sources.NuScenesSource(dataroot, version, split, detections, config_label=str(config), sweeps=sweeps)
     run_pipeline(source, cfg, out, recording=recording, evaluate=evaluate_, force=force, workers=workers,
                  echo=typer.echo, warn=lambda s: typer.echo(s, err=True))
 
 
-def _tuple(text: str | None) -> tuple[str, ...] | None:
-    """A comma-separated option as a tuple (None when not given)."""
-    return tuple(s.strip() for s in text.split(",") if s.strip()) if text else None
+def _csv(text: str | None) -> list[str] | None:
+    """A comma-separated option as a list (None when not given)."""
+    return [s.strip() for s in text.split(",") if s.strip()] if text else None
 
 
 DEMO_MARKER = ".immmot-demo"
@@ -419,11 +399,8 @@ def main() -> None:  # pragma: no cover - entry point
     app()
 
 
-from immmot.app.fit_cli import fit as _fit  # noqa: E402
-from immmot.app.sweep_cli import sweep as _sweep  # noqa: E402
-
-app.command("fit")(_fit)
-app.command("sweep")(_sweep)
-
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
+
+from immmot.app.sweep_cli import sweep as _sweep  # noqa: E402
+app.command("sweep")(_sweep)
