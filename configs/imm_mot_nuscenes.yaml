@@ -146,6 +146,12 @@ lifecycle:                         # immmot.stages.lifecycle
   #   thresholds, max_age.
   # output: an ACTIVE track is reported while unmatched for at most punish_num frames (official punish_num);
   #   score auto: the last detection's score (official) for dw and count, the confidence for confidence.
+  #   The community's KITTI output policy (AB3DMOT), off here as in the paper (this project's keys):
+  #   coast_frames: a track ACTIVE at its last association is reported with its predicted box for up to
+  #   that many unmatched frames; coast_score_decay: every unmatched reported box's score times
+  #   coast_score_decay ** frames unmatched; report_first_frames: every track with a detection this frame
+  #   is reported in the scene's first N frames; report_score: ... and whenever that detection's score is
+  #   >= report_score (null: off).
   classes:
     bicycle:
       kind: count
@@ -154,49 +160,56 @@ lifecycle:                         # immmot.stages.lifecycle
       count: {min_hits: 1, max_age: 10, score_decay: 0.05}
       confidence: &cbmot {decay_mode: subtract, decay: 0.2, fusion: multiplication, active: 0.05, death: 0.05,
                           min_hits: 1, max_age: 6}
-      output: {punish_num: 1, score: auto}
+      output: {punish_num: 1, score: auto, coast_frames: 0, coast_score_decay: 1.0, report_first_frames: 0,
+               report_score: null}
     bus:
       kind: dw
       dw: {function: atan_official, window: 50, tau: 5.0, time_scale: 1.0, active: 0.4, tentative: 0.05,
            min_hits: 1, max_age: null}
       count: {min_hits: 1, max_age: 10, score_decay: 0.3}
       confidence: *cbmot
-      output: {punish_num: 1, score: auto}
+      output: {punish_num: 1, score: auto, coast_frames: 0, coast_score_decay: 1.0, report_first_frames: 0,
+               report_score: null}
     car:
       kind: dw
       dw: {function: atan_official, window: 50, tau: 5.0, time_scale: 1.0, active: 0.3, tentative: 0.05,
            min_hits: 1, max_age: null}
       count: {min_hits: 1, max_age: 15, score_decay: 0.2}
       confidence: *cbmot
-      output: {punish_num: 0, score: auto}
+      output: {punish_num: 0, score: auto, coast_frames: 0, coast_score_decay: 1.0, report_first_frames: 0,
+               report_score: null}
     motorcycle:
       kind: count
       dw: {function: atan_official, window: 50, tau: 5.0, time_scale: 1.0, active: 0.4, tentative: 0.02,
            min_hits: 1, max_age: null}
       count: {min_hits: 1, max_age: 20, score_decay: 0.1}
       confidence: *cbmot
-      output: {punish_num: 1, score: auto}
+      output: {punish_num: 1, score: auto, coast_frames: 0, coast_score_decay: 1.0, report_first_frames: 0,
+               report_score: null}
     pedestrian:
       kind: dw
       dw: {function: atan_official, window: 50, tau: 5.0, time_scale: 1.0, active: 0.3, tentative: 0.1,
            min_hits: 1, max_age: null}
       count: {min_hits: 1, max_age: 10, score_decay: 0.15}
       confidence: *cbmot
-      output: {punish_num: 0, score: auto}
+      output: {punish_num: 0, score: auto, coast_frames: 0, coast_score_decay: 1.0, report_first_frames: 0,
+               report_score: null}
     trailer:
       kind: dw
       dw: {function: atan_official, window: 50, tau: 5.0, time_scale: 1.0, active: 0.6, tentative: 0.1,
            min_hits: 1, max_age: null}
       count: {min_hits: 1, max_age: 10, score_decay: 0.15}
       confidence: *cbmot
-      output: {punish_num: 0, score: auto}
+      output: {punish_num: 0, score: auto, coast_frames: 0, coast_score_decay: 1.0, report_first_frames: 0,
+               report_score: null}
     truck:
       kind: count
       dw: {function: atan_official, window: 50, tau: 5.0, time_scale: 1.0, active: 0.5, tentative: 0.08,
            min_hits: 1, max_age: null}
       count: {min_hits: 1, max_age: 20, score_decay: 0.25}
       confidence: *cbmot
-      output: {punish_num: 1, score: auto}
+      output: {punish_num: 1, score: auto, coast_frames: 0, coast_score_decay: 1.0, report_first_frames: 0,
+               report_score: null}
 
 output:                            # a last per-class NMS over the reported boxes (official post_nms: on there)
   post_nms: false

@@ -159,6 +159,8 @@ class FrameReport:
     track_score: np.ndarray  # (T',) lifecycle score (DW score / confidence; nan for count-based)
     track_output: np.ndarray  # (T',) bool: reported in the results this frame
     track_output_score: np.ndarray  # (T',)
+    track_output_coasted: np.ndarray  # (T',) bool: reported without a detection this frame (the box is the prediction)
+    track_output_early: np.ndarray  # (T',) bool: reported by the early rule only (report_first_frames / report_score)
     track_age: np.ndarray  # (T',) frames since birth
     track_time_since_update: np.ndarray  # (T',)
     track_det: np.ndarray  # (T',) raw detection row that updated (or created) the track this frame, -1 if none
@@ -181,5 +183,6 @@ class FrameReport:
         return len(self.track_id)
 
     def outputs(self) -> np.ndarray:
-        """Rows of ``track_*`` reported in the results this frame."""
+        """Rows of ``track_*`` reported in the results this frame (coasted and early rows included: the
+        results writers report all of them, with ``track_output_score``)."""
         return np.flatnonzero(self.track_output)

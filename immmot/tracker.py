@@ -294,7 +294,8 @@ class Tracker:
         det_all = np.concatenate([matched_det, kept[births]])
         lc = self.lifecycle
         status_all = lc.status
-        score_all, out_mask, out_score = lc.score, lc.output_mask, lc.output_score
+        score_all, out_score = lc.score, lc.output_score
+        out_mask, out_coasted, out_early = lc.output_rule()
         age_all, tsu_all = lc.age, lc.time_since_update
         events = _events(ids_all, ev_step, ev_birth)
         if gap is not None:
@@ -316,6 +317,7 @@ class Tracker:
             ok = nms_per_class(xpost[r][:, BOX_IDX], out_score[keep][r], self.label[r], self.cfg.output.post_nms_iou)
             out = out.copy()
             out[r[~ok]] = False
+        coasted, early = out_coasted[keep] & out, out_early[keep] & out
         dead_x = fused_mean(x_all[dead], mu_all[dead])
         self.last_time = frame.timestamp
         self.last_index = frame.index
@@ -337,7 +339,8 @@ class Tracker:
             track_id=_ro(self.ids), track_label=_ro(self.label), track_box=_ro(xpost[:, BOX_IDX]),
             track_velocity=_ro(xpost[:, [VX, VY]]), track_mu=_ro(self.mu),
             track_status=_ro(status_all[keep]), track_score=_ro(score_all[keep]), track_output=_ro(out),
-            track_output_score=_ro(out_score[keep]), track_age=_ro(age_all[keep]),
+            track_output_score=_ro(out_score[keep]), track_output_coasted=_ro(coasted),
+            track_output_early=_ro(early), track_age=_ro(age_all[keep]),
             track_time_since_update=_ro(tsu_all[keep]), track_det=_ro(det_all[keep]),
             status_names=STATUS_NAMES,
             died_id=_ro(ids_all[dead] if gap is None else np.concatenate([gap.ids, ids_all[dead]])),

@@ -10,7 +10,7 @@ Per frame the tracker calls, in this order::
 
     events = lm.step(associated, det_scores)   # existing tracks advance to the new frame
     born   = lm.birth(labels, det_scores)      # tracks started from this frame's unmatched detections
-    report = lm.output_mask, lm.output_score   # what is written out for this frame
+    report = lm.output_rule(), lm.output_score # what is written out for this frame (reported, coasted, early)
     keep   = lm.compress()                     # drop DEAD rows; apply ``keep`` to the tracker's arrays
 
 Statuses: TENTATIVE (kept, not reported), ACTIVE (reported by the output rule), DEAD
@@ -81,6 +81,14 @@ confidence), ``track_times_det``, or ``auto`` = ``track`` for confidence-based c
 (CBMOT reports the refined score) and ``last_det`` otherwise. Count-based tracks also
 multiply the reported score by ``count.score_decay ** time_since_update`` (the official
 ``decay_rate`` applied to unmatched, punished boxes).
+
+Output policy (per class, off by default; :class:`OutputConfig`), the rule AB3DMOT's KITTI
+tracker runs: **coasting** reports a track that was ACTIVE at its last association for up to
+``coast_frames`` unmatched frames (its box is the prediction), **early reporting** reports every
+track with a detection this frame during the scene's first ``report_first_frames`` frames, or
+whose detection scores at least ``report_score``; every unmatched reported box's score is also
+multiplied by ``coast_score_decay ** time_since_update``. :meth:`LifecycleManager.output_rule`
+says which reported rows are coasted (unmatched, by either rule) and which early.
 """
 
 from __future__ import annotations
@@ -210,13 +218,51 @@ class ConfidenceConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class OutputConfig:
-    """Which tracks are reported, and with which score."""
+    """Which tracks of the class are reported, and with which score (the output rule).
+
+    With ``u`` a track's ``time_since_update`` (0 when associated or born this frame), a live
+    (not DEAD) track is reported when any of these holds:
+
+    * **ordinary** (the official tracker): ACTIVE and ``u <= punish_num``;
+    * **coasted**: ``1 <= u <= coast_frames`` and the track was ACTIVE at its last association
+      (it was reported then and has found no detection since): reported for up to ``coast_frames``
+      consecutive unmatched frames with its box, which is the prediction, whatever its status has
+      become since (a DW score may demote it meanwhile; a track that dies stops being reported);
+    * **early**: ``u = 0`` (a detection this frame, its birth included; TENTATIVE tracks too) and
+      either the frame is one of the first ``report_first_frames`` of the scene (1-based
+      ``n <= report_first_frames``; a scene starts again after a time gap) or the detection's score
+      (the one the lifecycle sees, after DBSE) is ``>= report_score``.
+
+    The defaults (``coast_frames: 0``, ``report_first_frames: 0``, ``report_score: null``) leave
+    the ordinary rule alone. AB3DMOT's KITTI rule (reported while ``u < max_age`` once it has
+    ``min_hits`` hits, and every track in the first ``min_hits`` frames) corresponds to
+    ``coast_frames = max_age - 1`` and ``report_first_frames = min_hits``; it also reports tracks
+    that are unmatched in those first frames, which the early rule here does not.
+
+    Reported score of a track unmatched for ``u`` frames, ``base`` the ``score`` rule's value::
+
+        reported = base * count.score_decay ** u * coast_score_decay ** u
+
+    (``count.score_decay`` for count-based classes only, 1 otherwise). ``coast_score_decay`` applies
+    to every reported unmatched box, the ``punish_num`` ones included; 1 (the default) leaves the
+    score as it is.
+    """
 
     punish_num: int = 0  # unmatched ACTIVE tracks are reported while time_since_update <= punish_num
     score: OutputScoreRule = "auto"
+    # a track ACTIVE at its last association is reported for up to coast_frames unmatched frames; 0 = off
+    coast_frames: int = 0
+    coast_score_decay: float = 1.0  # reported score x coast_score_decay ** time_since_update, in [0, 1]
+    report_first_frames: int = 0  # every track with a detection is reported in the scene's first N frames
+    report_score: float | None = None  # ... and whenever its detection score >= report_score; None = off
 
     def __post_init__(self) -> None:
         check_range("punish_num", self.punish_num, lo=0)
+        check_range("coast_frames", self.coast_frames, lo=0)
+        check_range("coast_score_decay", self.coast_score_decay, 0.0, 1.0)
+        check_range("report_first_frames", self.report_first_frames, lo=0)
+        if self.report_score is not None:
+            check_range("report_score", self.report_score, 0.0, 1.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -341,12 +387,12 @@ class LifecycleState:
     hist: np.ndarray  # (T, W) float64 DW ring of w_i, column = frame counter % W
     exp_num: np.ndarray  # (T,) float64 unbounded-exp numerator  sum a^lag w
     exp_den: np.ndarray  # (T,) float64 unbounded-exp denominator sum a^lag
+    active_at_hit: np.ndarray  # (T,) bool, ACTIVE at the last association (birth included): may coast
 
     @staticmethod
     def empty(width: int) -> LifecycleState:
-        i, f = np.zeros(0, np.int64), np.zeros(0, np.float64)
-        return LifecycleState(i, np.zeros(0, np.int8), np.zeros(0, bool), i, i, i, i, f, f,
-                              np.zeros((0, width)), f, f)
+        i, f, b = np.zeros(0, np.int64), np.zeros(0, np.float64), np.zeros(0, bool)
+        return LifecycleState(i, np.zeros(0, np.int8), b, i, i, i, i, f, f, np.zeros((0, width)), f, f, b)
 
     def __len__(self) -> int:
         return len(self.status)
@@ -393,6 +439,15 @@ class LifecycleManager:
         self._max_age = np.array(per_kind(lambda c: _NO_MAX_AGE if c.dw.max_age is None else c.dw.max_age,
                                           lambda c: c.count.max_age, lambda c: c.confidence.max_age), np.int64)
         self._punish = np.array([c.output.punish_num for c in cfgs], np.int64)
+        self._coast = np.array([c.output.coast_frames for c in cfgs], np.int64)
+        self._coast_decay = np.array([c.output.coast_score_decay for c in cfgs])
+        self._first = np.array([c.output.report_first_frames for c in cfgs], np.int64)
+        self._report_score = np.array([np.inf if c.output.report_score is None else c.output.report_score
+                                       for c in cfgs])
+        self._any_coast = bool(self._coast.any())
+        self._any_early = bool(self._first.any() or np.isfinite(self._report_score).any())
+        self._any_coast_decay = bool(np.any(self._coast_decay != 1.0))
+        self._frames = 0  # step() calls so far: the scene's frame number (1-based) once the first frame is stepped
         rule = {"last_det": _OUT_LAST, "track": _OUT_TRACK, "track_times_det": _OUT_TIMES}
         self._out_rule = np.array([rule[c.resolved_output_score()] for c in cfgs], np.int8)
         self._out_decay = np.array([c.count.score_decay if c.kind == "count" else 1.0 for c in cfgs])
@@ -463,18 +518,68 @@ class LifecycleManager:
         return _ro(self._s.last_det)
 
     @property
-    def output_mask(self) -> np.ndarray:
-        """Tracks reported this frame: ACTIVE and ``time_since_update <= punish_num``."""
+    def frame_number(self) -> int:
+        """The current frame's number in the scene, 1-based (frames stepped so far; 1 before the first step)."""
+        return max(self._frames, 1)
+
+    def _ordinary(self) -> np.ndarray:
         s = self._s
         return (s.status == ACTIVE) & (s.time_since_update <= self._punish[s.label])
 
+    def _coasting(self) -> np.ndarray:
+        s = self._s
+        if not self._any_coast:
+            return np.zeros(len(s), bool)
+        tsu = s.time_since_update
+        return (s.status != DEAD) & s.active_at_hit & (tsu >= 1) & (tsu <= self._coast[s.label])
+
+    def _early(self) -> np.ndarray:
+        s = self._s
+        if not self._any_early:
+            return np.zeros(len(s), bool)
+        lab = s.label
+        first = self.frame_number <= self._first[lab]
+        with np.errstate(invalid="ignore"):
+            scored = s.last_det >= self._report_score[lab]
+        return (s.status != DEAD) & (s.time_since_update == 0) & (first | scored)
+
+    def output_rule(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(reported, coasted, early)`` per track, in one pass (:attr:`output_mask`, :attr:`output_coasted`,
+        :attr:`output_early`)."""
+        ordinary, coasting, early = self._ordinary(), self._coasting(), self._early()
+        reported = ordinary | coasting | early
+        return reported, reported & (self._s.time_since_update >= 1), early & ~ordinary & ~coasting
+
+    @property
+    def output_mask(self) -> np.ndarray:
+        """Tracks reported this frame (:class:`OutputConfig`): ACTIVE and ``time_since_update <= punish_num``,
+        or coasting (``1 <= time_since_update <= coast_frames`` after an association while ACTIVE), or early
+        (a detection this frame, in the scene's first ``report_first_frames`` frames or scoring
+        ``>= report_score``)."""
+        return self.output_rule()[0]
+
+    @property
+    def output_coasted(self) -> np.ndarray:
+        """Reported tracks without a detection this frame (``time_since_update >= 1``, by ``punish_num`` or
+        ``coast_frames``): their box is the prediction."""
+        return self.output_rule()[1]
+
+    @property
+    def output_early(self) -> np.ndarray:
+        """Tracks reported by the early rule only (``report_first_frames`` / ``report_score``), not otherwise."""
+        return self.output_rule()[2]
+
     @property
     def output_score(self) -> np.ndarray:
-        """Reported score per track (see the module docstring); meaningful where ``output_mask``."""
+        """Reported score per track, ``base * count.score_decay ** u * coast_score_decay ** u`` with ``u`` the
+        frames since the last association (:class:`OutputConfig`); meaningful where ``output_mask``."""
         s = self._s
         rule = self._out_rule[s.label]
         base = np.where(rule == _OUT_LAST, s.last_det, np.where(rule == _OUT_TRACK, s.score, s.score * s.last_det))
-        return base * self._out_decay[s.label] ** s.time_since_update  # count: Poly-MOT decay_rate ** tsu
+        out = base * self._out_decay[s.label] ** s.time_since_update  # count: Poly-MOT decay_rate ** tsu
+        if self._any_coast_decay:
+            out = out * self._coast_decay[s.label] ** s.time_since_update
+        return out
 
     @property
     def state(self) -> LifecycleState:
@@ -505,7 +610,7 @@ class LifecycleManager:
         hist[:, self._col] = 1.0
         ones, zeros = np.ones(K, np.int64), np.zeros(K, np.int64)
         new = LifecycleState(labels, status, active.copy(), ones, zeros, zeros, ones, score, det.copy(), hist,
-                             np.ones(K), np.ones(K))
+                             np.ones(K), np.ones(K), active.copy())
         self._s = self._s.append(new)
 
         def reasons() -> tuple[str, ...]:
@@ -537,6 +642,7 @@ class LifecycleManager:
             raise ValueError(f"step: rows {np.flatnonzero(assoc & ~alive).tolist()} are DEAD but associated")
         if not np.all(np.isfinite(det[assoc])):
             raise ValueError("step: det_scores must be finite where associated")
+        self._frames += 1
         if self._use_numba:
             return self._step_compiled(assoc, det)
         lab = s.label
@@ -606,7 +712,7 @@ class LifecycleManager:
             np.flatnonzero(die),
         ]
         self._s = LifecycleState(lab, status, confirmed_before | (status == ACTIVE), hits, age, tsu, streak, score,
-                                 last_det, s.hist, exp_num, exp_den)
+                                 last_det, s.hist, exp_num, exp_den, np.where(assoc, status == ACTIVE, s.active_at_hit))
         cause = np.where(low, _D_SCORE, np.where(aged, _D_AGE, _D_TENTATIVE))
         return self._events_of(ev_rows, cause)
 
@@ -628,7 +734,7 @@ class LifecycleManager:
                        status, confirmed, out_i, out_f, cause)
         hits, age, tsu, streak, kind = out_i
         self._s = LifecycleState(s.label, status, confirmed, hits, age, tsu, streak, out_f[0], out_f[1], s.hist,
-                                 out_f[2], out_f[3])
+                                 out_f[2], out_f[3], np.where(assoc, status == ACTIVE, s.active_at_hit))
         rows = np.flatnonzero(kind)  # at most one event per track and frame (the kinds exclude each other)
         return self._events(rows, kind[rows].astype(np.int8), cause)
 
