@@ -29,6 +29,7 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
     "data": ("rerun", "viewer", "immmot.app", "immmot.eval", "immmot.bench", "immmot.synth"),
     "eval": ("rerun", "viewer", "immmot.app", "immmot.bench", "immmot.synth"),
     "synth": ("rerun", "viewer", "immmot.app", "immmot.eval", "immmot.bench"),
+    "fit": ("rerun", "viewer", "immmot.app", "immmot.eval", "immmot.bench", "immmot.synth", "immmot.data"),
 }
 
 

@@ -228,46 +228,30 @@ def track(
     force: Annotated[bool, typer.Option(help="Overwrite existing outputs.")] = False,
 ) -> None:
     """Track a source (nuScenes dataroot, Argoverse 2 log or KITTI detection files): tracks, recording, metrics."""
-    from immmot.app import sources
-    from immmot.app.pipeline import RecordingOptions
+    from immmot.app.pipeline import RecordingOptions, check_results_path
     from immmot.app.pipeline import track as run_pipeline
-    from immmot.config.tree import load_tracker_config
+    from immmot.app.sources import SourceOptions, open_source
     from immmot.errors import InputError
-    from immmot.app.pipeline import check_results_path
 
-    given = [n for n, v in (("--dataroot", dataroot), ("--av2-log", av2_log), ("--kitti-detections", kitti_detections))
-             if v is not None]
-    if len(given) != 1:
-        raise InputError("give exactly one source: --dataroot, --av2-log or --kitti-detections"
-                         + (f" (got {', '.join(given)})" if given else ""))
+    opts = SourceOptions(dataroot=dataroot, detections=detections, version=version, split=split, config=config,
+                         overrides=tuple(set_ or ()), sweeps=sweeps, av2_log=av2_log,
+                         simulate_detections=simulate_detections, seed=seed, kitti_detections=kitti_detections,
+                         kitti_calib=kitti_calib, kitti_labels=kitti_labels, kitti_classes=_tuple(kitti_classes),
+                         seqs=_tuple(seqs))
+    opts.check()
     if out is None:
         raise InputError("--out is required")
-    check_results_path(out, force, folder=kitti_detections is not None)
-    overrides = list(set_ or [])
+    check_results_path(out, force, folder=opts.is_kitti)
     recording = RecordingOptions(rrd=rrd, connect=connect, points="none" if no_points else points,
                                  ghosts=not no_ghosts, per_scene=rrd_per_scene)
-    if av2_log is not None:
-        config = config or preset("av2.yaml")
-        cfg = load_tracker_config(config, overrides)
-        source = sources.Av2Source(av2_log, detections=detections, simulate=simulate_detections, seed=seed,
-                                   config_label=str(config))
-    elif kitti_detections is not None:
-        source = sources.KittiSource(kitti_detections, calib=kitti_calib, labels=kitti_labels, split=split,
-                                     seqs=_csv(seqs), classes=_csv(kitti_classes), evaluate=evaluate_)
-        cfg = sources.kitti_config(source.layout.classes, config, overrides)
-    else:
-        if detections is None:
-            raise InputError("--detections is required with --dataroot")
-        config = config or TRACKER_CONFIG
-        cfg = load_tracker_config(config, overrides)
-        source = sources.NuScenesSource(dataroot, version, split, detections, config_label=str(config), sweeps=sweeps)
+    source, cfg, _ = open_source(opts, evaluate=evaluate_)
     run_pipeline(source, cfg, out, recording=recording, evaluate=evaluate_, force=force, workers=workers,
                  echo=typer.echo, warn=lambda s: typer.echo(s, err=True))
 
 
-def _csv(text: str | None) -> list[str] | None:
-    """A comma-separated option as a list (None when not given)."""
-    return [s.strip() for s in text.split(",") if s.strip()] if text else None
+def _tuple(text: str | None) -> tuple[str, ...] | None:
+    """A comma-separated option as a tuple (None when not given)."""
+    return tuple(s.strip() for s in text.split(",") if s.strip()) if text else None
 
 
 DEMO_MARKER = ".immmot-demo"
@@ -399,8 +383,11 @@ def main() -> None:  # pragma: no cover - entry point
     app()
 
 
+from immmot.app.fit_cli import fit as _fit  # noqa: E402
+from immmot.app.sweep_cli import sweep as _sweep  # noqa: E402
+
+app.command("fit")(_fit)
+app.command("sweep")(_sweep)
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())
-
-from immmot.app.sweep_cli import sweep as _sweep  # noqa: E402
-app.command("sweep")(_sweep)

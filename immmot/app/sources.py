@@ -11,12 +11,13 @@ import functools
 import json
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Collection, Iterable, Iterator
 
 from immmot.app.pipeline import Evaluation
 from immmot.config.combine import combine_class_configs
-from immmot.config.presets import preset
+from immmot.config.presets import TRACKER_PRESET, preset
 from immmot.config.tree import TrackerConfig, load_tracker_config
 from immmot.data.nuscenes.results import TrackingResults
 from immmot.errors import InputError
@@ -261,3 +262,70 @@ class Av2Source:
 
     def describe_results(self, writer: TrackingResults, out: Path) -> str:
         return f"wrote {out} (keyed by timestamp_ns, city frame)"
+
+
+# ----------------------------------------------------------------------------- from the command line
+
+
+@dataclass(frozen=True)
+class SourceOptions:
+    """The source options of ``immmot track`` and ``immmot fit``: exactly one of ``dataroot``,
+    ``av2_log``, ``kitti_detections``, and what goes with it."""
+
+    dataroot: Path | None = None
+    detections: Path | None = None
+    version: str = "v1.0-synth"
+    split: str = "synth_val"
+    config: Path | None = None
+    overrides: tuple[str, ...] = ()
+    sweeps: int = 0
+    av2_log: Path | None = None
+    simulate_detections: bool = False
+    seed: int = 0
+    kitti_detections: Path | None = None
+    kitti_calib: Path | None = None
+    kitti_labels: Path | None = None
+    kitti_classes: tuple[str, ...] | None = None
+    seqs: tuple[str, ...] | None = None
+
+    def check(self) -> None:
+        """Exactly one source (one error line otherwise), before anything is read."""
+        given = [n for n, v in (("--dataroot", self.dataroot), ("--av2-log", self.av2_log),
+                                ("--kitti-detections", self.kitti_detections)) if v is not None]
+        if len(given) != 1:
+            raise InputError("give exactly one source: --dataroot, --av2-log or --kitti-detections"
+                             + (f" (got {', '.join(given)})" if given else ""))
+
+    @property
+    def is_kitti(self) -> bool:
+        return self.kitti_detections is not None
+
+
+def open_source(o: SourceOptions, *, evaluate: bool = False, labels_required: bool = False
+                ) -> tuple[NuScenesSource | KittiSource | Av2Source, TrackerConfig, Path | None]:
+    """The source, its tracker config (the preset for its kind unless ``config``, then the overrides) and the
+    config file it came from (None for KITTI's per-class presets combined). ``labels_required``: a KITTI
+    source must have its labels (a fit learns from them)."""
+    o.check()
+    overrides = list(o.overrides)
+    if o.av2_log is not None:
+        config = o.config or preset("av2.yaml")
+        cfg = load_tracker_config(config, overrides)
+        return (Av2Source(o.av2_log, detections=o.detections, simulate=o.simulate_detections, seed=o.seed,
+                          config_label=str(config)), cfg, config)
+    if o.kitti_detections is not None:
+        if labels_required and o.kitti_labels is None:
+            raise InputError("--kitti-labels is required: the ground truth is what the fit learns from")
+        source = KittiSource(o.kitti_detections, calib=o.kitti_calib, labels=o.kitti_labels, split=o.split,
+                             seqs=list(o.seqs) if o.seqs else None,
+                             classes=list(o.kitti_classes) if o.kitti_classes else None, evaluate=evaluate)
+        cfg = kitti_config(source.layout.classes, o.config, overrides)
+        one = o.config or (preset(f"kitti_{source.layout.classes[0].lower()}.yaml")
+                           if len(source.layout.classes) == 1 else None)
+        return source, cfg, one
+    if o.detections is None:
+        raise InputError("--detections is required with --dataroot")
+    config = o.config or preset(TRACKER_PRESET)
+    cfg = load_tracker_config(config, overrides)
+    return (NuScenesSource(o.dataroot, o.version, o.split, o.detections, config_label=str(config), sweeps=o.sweeps),
+            cfg, config)
