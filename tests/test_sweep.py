@@ -211,10 +211,12 @@ def test_search_without_optuna_is_one_error(monkeypatch, demo_scene, tmp_path):
     (["--grid", "lifecycle.override=dw", "--trials", "3"], "--trials"),
     (["--grid", "lifecycle.override=dw", "--search", "x=1:2"], "--grid"),
     (["--grid", "lifecycle.override=dw", "--metric", "amota:cat"], "cat"),
+    (["--grid", "lifecycle.override=dw", "--backend", "spark"], "--backend"),
+    (["--grid", "lifecycle.override=dw", "--workers", "0"], "--workers"),
 ])
 def test_a_bad_key_or_value_is_one_error_before_any_trial(demo_scene, tmp_path, args, named):
     out = tmp_path / "out"
-    r = sweep_cli(demo_scene, out, "--backend", "pool", *args)
+    r = sweep_cli(demo_scene, out, *([] if "--backend" in args else ["--backend", "pool"]), *args)
     line = one_error_line(r)  # one line: nothing was started (the first trial prints a line before it)
     assert named in line, line
     assert not out.exists() and not list(tmp_path.iterdir())

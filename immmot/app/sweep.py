@@ -592,15 +592,20 @@ class RayRunner:
             self._ray.shutdown()
 
 
-def make_runner(backend: str | None, workers: int | None, address: str | None,
-                warn: Callable[[str], None]) -> Runner:
-    """The runner ``--backend`` names (default: Ray when it is installed, else the pool, said in one line)."""
+def check_backend(backend: str | None, workers: int | None, address: str | None) -> None:
+    """The backend options, before anything is read or started."""
     if backend is not None and backend not in BACKENDS:
         raise InputError(f"--backend {backend!r}: one of {', '.join(BACKENDS)}")
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
     if address is not None and backend == "pool":
         raise InputError("--address is a Ray cluster's; it does not go with --backend pool")
+
+
+def make_runner(backend: str | None, workers: int | None, address: str | None,
+                warn: Callable[[str], None]) -> Runner:
+    """The runner ``--backend`` names (default: Ray when it is installed, else the pool, said in one line)."""
+    check_backend(backend, workers, address)
     if backend in (None, "ray") and not ray_available():
         if backend == "ray" or address is not None:
             raise InputError("--backend ray needs Ray: pip install 'immmot[scale]' (or ray)")
@@ -695,7 +700,7 @@ def _run_grid(runner: Runner, points: list[tuple[str, ...]], sweep: Sweep, base:
     sweep.trials.sort(key=lambda r: r["number"])
 
 
-def _optuna():
+def _optuna() -> Any:
     try:
         import optuna
     except ImportError:
@@ -704,7 +709,7 @@ def _optuna():
     return optuna
 
 
-def _distribution(optuna, p: SearchParam):
+def _distribution(optuna: Any, p: SearchParam) -> Any:
     d = optuna.distributions
     if p.kind == "choice":
         return d.CategoricalDistribution(list(p.choices))
@@ -766,6 +771,7 @@ def run_sweep(out: str | os.PathLike, data: SweepData, *, config: str | os.PathL
     if bool(grid) == bool(search):
         raise InputError("give either --grid KEY=v1,v2 ... or --search KEY=LO:HI ... (one of the two)")
     obj = parse_metric(metric)
+    check_backend(backend, workers, address)
     if sampler not in SAMPLERS:
         raise InputError(f"--sampler {sampler!r}: one of {', '.join(SAMPLERS)}")
     if grid:
@@ -996,6 +1002,6 @@ def _plots(sweep: Sweep, out: Path) -> None:
 
 __all__ = ["BACKENDS", "GridAxis", "MARKER", "METRIC_DIRECTIONS", "Metric", "PoolRunner", "RayRunner", "SAMPLERS",
            "Scored", "SearchParam", "Sweep", "SweepData", "TrialTask", "best_preset", "cached_detections",
-           "check_address", "check_data", "check_overrides", "grid_points", "make_runner", "params_of", "parse_grid", "parse_metric",
+           "check_address", "check_backend", "check_data", "check_overrides", "grid_points", "make_runner", "params_of", "parse_grid", "parse_metric",
            "parse_search", "ray_available", "render_markdown", "render_table", "run_sweep", "run_trial",
            "track_and_score"]
