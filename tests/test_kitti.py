@@ -114,7 +114,8 @@ def test_track_ids_unique_per_frame_and_class_stable(shipped_run) -> None:
 def test_shipped_run_prints_speed_table_and_writes_metrics(shipped_run) -> None:
     out, text = shipped_run
     assert "frames/s" in text and "MOTA" in text and "Car" in text
-    assert (out / "clearmot.json").is_file() and (out / MARKER).is_file()
+    assert (out / "kitti_metrics.json").is_file() and (out / MARKER).is_file()
+    assert "sAMOTA" in text and "HOTA" in text
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".results")]  # temp folders gone
 
 
@@ -288,67 +289,26 @@ def test_cli_errors_are_one_line_and_write_nothing(tmp_path, case, expect) -> No
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
 
 
-# ----------------------------------------------------------------------------- CLEAR-MOT on the shipped sequence
+# ----------------------------------------------------------------------------- KITTI metrics of the shipped sequence
 
 
-def _raw_detection_moda(cls: str) -> float:
-    """MODA of PointRCNN's own image boxes, every detection kept, each its own id (the tracker's input)."""
-    from immmot.eval.kitti import clear_mot, frame_inputs
-    from immmot.data.kitti.txt import KittiObjects
+def test_kitti_metrics_of_the_tracks(shipped_run) -> None:
+    """Bounds set from physics and from published baselines, not from this tracker's output.
 
-    b = read_kitti_txt_table(DET / f"pointrcnn_{cls}_val" / "0001.txt")
-    n = len(b)
-    det = KittiObjects(frame=b.frame, track_id=np.arange(n), type=np.array([cls] * n, dtype=object),
-                       truncated=np.zeros(n), occluded=np.zeros(n, np.int64), alpha=b.alpha, bbox2d=b.bbox2d,
-                       h=b.h, w=b.w, l=b.l, x=b.x, y=b.y, z=b.z, rot_y=b.rot_y, score=b.score, line=np.arange(n))
-    m = clear_mot(frame_inputs(det, read_kitti_tracking(KITTI / "label_02" / "0001.txt"), cls))
-    return 1.0 - (m.fn + m.fp) / m.num_gt
-
-
-def test_clear_mot_of_the_car_tracks(shipped_run) -> None:
-    """Bounds set from physics and from the tracker's own input, not from its output.
-
-    * MOTA(all boxes) > 0.5: PointRCNN finds >90 % of KITTI cars at 2D IoU 0.5 and tracking at 10 Hz
-      adds few switches, so half the labelled boxes net of errors is the least a working tracker
-      reaches even with every labelled car counting (no truncation / occlusion ignores here);
-    * and at least the MODA of the raw detections themselves (each detection kept, no ids): 3-hit
-      confirmation removes clutter, so a tracker worse than its input is broken;
-    * best-threshold MOTA > 0.7: AB3DMOT, a CV Kalman filter on these very detections, reports ~0.84
-      on KITTI val under the official rules (which ignore the hard objects that count here);
-    * ID switches below 1 % of the matches."""
+    * Car, 3D IoU 0.25: AB3DMOT, a CV Kalman filter on these very PointRCNN detections, reports sAMOTA
+      ~0.93 and MOTA ~0.84 on KITTI val under the same protocol: a working IMM tracker is above 0.8 / 0.7;
+    * ID switches below 1 % of the matches (10 Hz, cars on a road);
+    * three pedestrians walk beside the road, all within 30 m: found most of the time;
+    * the sequence has no cyclists: the Cyclist protocol is undefined (null), only FP are counted."""
     import json
 
     out, _ = shipped_run
-    m = json.loads((out / "clearmot.json").read_text())["classes"]
-    car = m["Car"]["all"]
-    assert car["mota"] > 0.5
-    assert car["mota"] > _raw_detection_moda("Car")
-    assert m["Car"]["best"]["mota"] > 0.7
-    assert car["ids"] < 0.01 * car["tp"]
-    assert car["recall"] > 0.8 and car["motp"] > 0.7
-    # three pedestrians walk beside the road, all within 30 m: found most of the time
-    assert m["Pedestrian"]["all"]["recall"] > 0.5
-    assert m["Cyclist"]["all"]["num_gt"] == 0  # the sequence has no cyclists: only FP are counted
-
-
-def test_clear_mot_equals_motmetrics(shipped_run) -> None:
-    import motmetrics as mm
-
-    from immmot.eval.kitti import clear_mot, frame_inputs
-
-    out, _ = shipped_run
-    res = read_kitti_tracking(out / "0001.txt", results=True)
-    lab = read_kitti_tracking(KITTI / "label_02" / "0001.txt")
-    for cls in ("Car", "Pedestrian"):
-        frames = frame_inputs(res, lab, cls, seq="0001")
-        ours = clear_mot(frames)
-        acc = mm.MOTAccumulator(auto_id=True)
-        for f in frames:  # motmetrics 1.4 wants numeric ids
-            acc.update([int(s.split(":")[1]) for s in f.gt_ids], [int(s.split(":")[1]) for s in f.hyp_ids], f.dist)
-        s = mm.metrics.create().compute(acc, metrics=["num_false_positives", "num_misses", "num_switches",
-                                                      "num_matches", "motp", "mota", "num_objects"])
-        s = s.to_dict("records")[0]
-        assert (ours.fp, ours.fn, ours.ids, ours.num_gt) == (s["num_false_positives"], s["num_misses"],
-                                                             s["num_switches"], s["num_objects"])
-        assert ours.tp == s["num_matches"] + s["num_switches"]  # motmetrics counts switches apart from matches
-        assert ours.mota == pytest.approx(s["mota"]) and ours.motp == pytest.approx(1.0 - s["motp"])
+    doc = json.loads((out / "kitti_metrics.json").read_text())
+    car = doc["kitti_3dmot"]["Car"]["0.25"]
+    assert car["sAMOTA"] > 0.8 and car["best"]["mota"] > 0.7
+    assert car["best"]["ids"] < 0.01 * car["best"]["tp"]
+    assert car["best"]["recall"] > 0.8 and car["best"]["motp"] > 0.6
+    assert doc["kitti_hota"]["Car"]["HOTA"] > 0.5 and doc["kitti_hota"]["Car"]["IDF1"] > 0.6
+    assert doc["kitti_3dmot"]["Pedestrian"]["0.25"]["best"]["recall"] > 0.5
+    cyc = doc["kitti_3dmot"]["Cyclist"]["0.25"]
+    assert cyc["best"]["num_gt"] == 0 and cyc["sAMOTA"] is None and cyc["best"]["mota"] is None

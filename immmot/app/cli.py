@@ -166,19 +166,55 @@ def synth(
 @app.command("eval")
 @user_errors
 def eval_(
-    results: Annotated[Path, typer.Argument(help="Tracking results JSON (nuScenes format).")],
-    dataroot: Annotated[Path, typer.Option(help="nuScenes dataroot.")],
+    results: Annotated[Optional[Path], typer.Argument(help="Tracking results JSON (nuScenes format).")] = None,
+    dataroot: Annotated[Optional[Path], typer.Option(help="nuScenes dataroot.")] = None,
     version: Annotated[str, typer.Option(help="Dataset version folder.")] = "v1.0-synth",
     split: Annotated[str, typer.Option(help="Split to evaluate.")] = "synth_val",
-    out: Annotated[Optional[Path], typer.Option(help="Folder for the devkit's metrics (default: next to results).")] = None,
+    out: Annotated[Optional[Path], typer.Option(
+        help="Folder for the metrics (default: next to the results; KITTI: the results folder).")] = None,
     verbose: Annotated[bool, typer.Option(help="Show the devkit's own output.")] = False,
     fast: Annotated[bool, typer.Option(
         help="The project's vectorised evaluation (the devkit's metrics, tested equal to it; no details file).")] = False,
+    kitti: Annotated[Optional[Path], typer.Option(
+        help="KITTI: folder of <seq>.txt tracking results (instead of RESULTS and --dataroot).")] = None,
+    labels: Annotated[Optional[Path], typer.Option(help="KITTI: folder of <seq>.txt label files.")] = None,
+    seqs: Annotated[Optional[str], typer.Option(
+        help="KITTI: comma-separated sequences (default: every <seq>.txt of the results folder).")] = None,
+    classes: Annotated[Optional[str], typer.Option(
+        help="KITTI: comma-separated classes of Car,Pedestrian,Cyclist (default: all three).")] = None,
+    force: Annotated[bool, typer.Option(help="KITTI: overwrite an existing kitti_metrics.json.")] = False,
 ) -> None:
-    """Evaluate tracking results with the nuScenes devkit (AMOTA, AMOTP, MOTA, IDS, ...)."""
-    from immmot.eval.nuscenes import evaluate, format_summary
+    """Evaluate tracking results: nuScenes (the devkit's AMOTA, AMOTP, MOTA, IDS, ...) or KITTI (--kitti:
+    the 3D-MOT protocol's sAMOTA / AMOTA / AMOTP, and HOTA / CLEAR / Identity on the image boxes)."""
+    from immmot.errors import InputError
 
     t0 = time.perf_counter()
+    if kitti is not None:
+        from immmot.eval.kitti import METRICS_FILE, evaluate_folders, parse_classes, write_metrics
+        from immmot.io.atomic import check_writable, refuse_existing
+
+        if results is not None or dataroot is not None:
+            raise InputError("--kitti takes the results folder itself: give no RESULTS argument and no --dataroot")
+        if labels is None:
+            raise InputError("--kitti needs --labels (the folder of <seq>.txt KITTI tracking label files)")
+
+        def csv(text: str | None) -> list[str] | None:
+            return [v.strip() for v in text.split(",") if v.strip()] if text is not None else None
+
+        target = (out if out is not None else kitti) / METRICS_FILE
+        parse_classes(csv(classes))
+        refuse_existing(target, force)
+        check_writable(target, "metrics")
+        ev = evaluate_folders(kitti, labels, csv(seqs), csv(classes))
+        for table in ev.tables():
+            typer.echo(table)
+        write_metrics(ev, target, overwrite=force)
+        typer.echo(f"metrics: {target} ({len(ev.sequences)} sequences, evaluated in {time.perf_counter() - t0:.1f} s)")
+        return
+    if results is None or dataroot is None:
+        raise InputError("give RESULTS and --dataroot (nuScenes), or --kitti RESULTS_DIR --labels LABEL_DIR")
+    from immmot.eval.nuscenes import evaluate, format_summary
+
     if fast:
         from immmot.eval.fast import evaluate as evaluate_fast
 

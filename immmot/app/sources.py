@@ -8,7 +8,6 @@ evaluation. Nothing here tracks, records or moves files: the pipeline does that,
 from __future__ import annotations
 
 import functools
-import json
 import os
 import time
 from dataclasses import dataclass
@@ -108,9 +107,6 @@ def kitti_config(classes: Iterable[str], config: Path | None = None, overrides: 
                                   for c, p in paths.items()})
 
 
-CLEARMOT_FILE = "clearmot.json"
-
-
 class KittiSource:
     """KITTI tracking: PointRCNN detection files, calibration and (for evaluation) labels; 10 Hz."""
 
@@ -157,26 +153,27 @@ class KittiSource:
         return KittiResults({s.name: s.P2 for s in self.sequences}, self.image_size)
 
     def metric_names(self) -> tuple[str, ...]:
-        return (CLEARMOT_FILE,)
+        from immmot.eval.kitti import METRICS_FILE
+
+        return (METRICS_FILE,)
 
     def evaluate(self, writer, results: Path, work: Path) -> Evaluation:
+        """Both KITTI metric families (:mod:`immmot.eval.kitti`, the same code as ``immmot eval --kitti``) on
+        the written results against the labels; ``kitti_metrics.json`` goes into the results folder."""
         from immmot.data.kitti.txt import read_kitti_tracking
-        from immmot.eval.kitti import evaluate_sequences, format_table
+        from immmot.eval.kitti import EVAL_CLASSES, METRICS_FILE, evaluate, metrics_text
 
         written = {s.name: read_kitti_tracking(results / f"{s.name}.txt", results=True, what="results")
                    for s in self.sequences}
-        m = evaluate_sequences(written, {s.name: s.labels for s in self.sequences},
-                               {s.name: s.n_frames for s in self.sequences}, classes=self.layout.classes)
-        metrics = {c: {k: v.as_dict() for k, v in d.items()} for c, d in m.items()}
-        doc = {"criterion": "2D IoU >= 0.5 on image boxes; DontCare and neighbouring classes ignored; "
-                            "all labelled objects count (no truncation / occlusion / height filter)",
-               "sequences": list(self.layout.seqs), "classes": metrics,
-               "kinds": {"all": "every written box", "best": "best MOTA over thresholds on per-track mean score"}}
-        path = work / CLEARMOT_FILE
-        path.write_text(json.dumps(doc, indent=2, allow_nan=True) + "\n", encoding="utf-8")
-        text = ["CLEAR-MOT (2D IoU >= 0.5, DontCare / Van / Person_sitting ignored, every labelled object counts):",
-                format_table(m)]
-        return Evaluation({CLEARMOT_FILE: path}, text, {"metrics": metrics}, into_results=True)
+        ev = evaluate(written, {s.name: s.labels for s in self.sequences},
+                      classes=[c for c in EVAL_CLASSES if c in self.layout.classes],
+                      n_frames={s.name: s.n_frames for s in self.sequences})
+        path = work / METRICS_FILE
+        path.write_text(metrics_text(ev), encoding="utf-8")
+        figures = {c: {"sAMOTA": ev.headline(c).samota, "AMOTA": ev.headline(c).amota, "MOTA": ev.headline(c).best.mota,
+                       "HOTA": ev.hota[c]["HOTA"]} for c in ev.classes}
+        return Evaluation({METRICS_FILE: path}, ev.tables(), {"metrics": ev.as_json(), "figures": figures},
+                          into_results=True)
 
     def describe_results(self, writer, out: Path) -> str:
         return (f"wrote {out}/ ({len(self.layout.seqs)} sequences: {writer.written} boxes of "
