@@ -233,10 +233,10 @@ def format_hota(ev: KittiEvaluation) -> str:
     """HOTA / CLEAR / Identity, one row per class."""
     lines = ["KITTI HOTA (trackeval; 2D image boxes, every box; CLEAR and Identity at IoU 0.5):",
              f"{'class':<11}" + "".join(f"{n:>7}" for n in kitti_hota.HOTA_FIELDS)
-             + f"{'MOTA':>8}{'MOTP':>7}{'IDSW':>6}{'Frag':>6}{'MT':>5}{'ML':>5}{'IDF1':>7}{'IDR':>7}{'IDP':>7}"]
+             + f"{'MOTA':>9}{'MOTP':>7}{'IDSW':>6}{'Frag':>6}{'MT':>5}{'ML':>5}{'IDF1':>7}{'IDR':>7}{'IDP':>7}"]
     for cls, h in ev.hota.items():
         lines.append(f"{cls:<11}" + "".join(_f(h[n], 7) for n in kitti_hota.HOTA_FIELDS)
-                     + f"{_f(h['MOTA'], 8)}{_f(h['MOTP'], 7)}{h['IDSW']:>6}{h['Frag']:>6}{h['MT']:>5}{h['ML']:>5}"
+                     + f"{_f(h['MOTA'], 9)}{_f(h['MOTP'], 7)}{h['IDSW']:>6}{h['Frag']:>6}{h['MT']:>5}{h['ML']:>5}"
                      + "".join(_f(h[n], 7) for n in ("IDF1", "IDR", "IDP")))
     return "\n".join(lines)
 
