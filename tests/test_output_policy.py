@@ -8,6 +8,8 @@ detections (positions, velocities, scores) and from the defaults tables, never f
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -130,6 +132,28 @@ def test_coasted_rows_reach_both_results_writers_with_their_decayed_scores() -> 
         else:
             assert lost not in got and lost not in kit
         assert len(got) == len(kit) == 2 + (u <= n)
+
+
+def test_the_recording_draws_coasted_boxes_thinner(tmp_path) -> None:
+    """``world/tracks``: one radius per reported box, the thin one exactly where the report says coasted."""
+    os.environ["CI"] = "1"  # Rerun analytics off
+    from conftest import recording_rows
+    from viewer.logger import RerunSink
+
+    cfg = _cfg("lifecycle.classes.car.kind=count", "lifecycle.classes.car.output.coast_frames=2")
+    path = tmp_path / "coast.rrd"
+    with RerunSink(path, points=False, ghosts=False) as sink:
+        reps, lost = _lose_middle_car(cfg, sinks=(sink,))
+    radii = recording_rows(path, "/world/tracks", "Boxes3D:radii")
+    centers = recording_rows(path, "/world/tracks", "Boxes3D:centers")
+    n_coasted = 0
+    for k, rep in enumerate(reps):
+        coasted = np.asarray(rep.track_output_coasted)[rep.outputs()]
+        assert len(radii[k]) == len(centers[k]) == len(coasted)
+        thin = np.array(radii[k]) < 0.07
+        np.testing.assert_array_equal(thin, coasted)
+        n_coasted += int(coasted.sum())
+    assert n_coasted == 2
 
 
 # ----------------------------------------------------------------------------- early reporting

@@ -343,6 +343,7 @@ class _Batch:
     t_lab: np.ndarray
     t_box: np.ndarray
     t_out: np.ndarray  # reported this frame
+    t_coast: np.ndarray  # reported without a detection this frame (the box is the prediction)
     t_active: np.ndarray
     t_start: np.ndarray
 
@@ -369,6 +370,7 @@ def _make_batch(rows: list[_Row], idx: list[A.Time]) -> _Batch:
         p_off=np.r_[0, np.cumsum(npred)],
         nt=nt, t_ids=_cat([p.track_id for p in reps], (), np.int64), t_lab=_cat([p.track_label for p in reps], (), np.int64),
         t_box=_cat([p.track_box for p in reps], (7,)), t_out=_cat([p.track_output for p in reps], (), bool),
+        t_coast=_cat([p.track_output_coasted for p in reps], (), bool),
         t_active=t_status == (names.index("active") if "active" in names else 1), t_start=np.r_[0, np.cumsum(nt)],
     )
 
@@ -455,9 +457,12 @@ def log_tracks(send: Send, b: _Batch, established: np.ndarray) -> None:
     for path, sel in ((E.TRACKS_3D, b.t_out), (E.TRACKS_UNREPORTED, ~b.t_out & established)):
         rows = np.flatnonzero(sel)
         off = A.offsets_of(_counts(t_frame[rows], b.K))
+        # reported boxes drawn thinner while coasted (no detection this frame: the box is the prediction)
+        radii = [A.listed(A.BOXES["radii"], A.pa_f32(np.where(b.t_coast[rows], 0.04, 0.1)), off)] \
+            if path == E.TRACKS_3D else []
         send(path, indexes=b.idx, columns=[
             *_box_columns(b.t_box[rows], off), A.listed(A.BOXES["class_ids"], A.u16(b.t_lab[rows]), off),
-            A.listed(A.BOXES["labels"], A.utf8(_id_labels(b.t_ids[rows])), off)])
+            A.listed(A.BOXES["labels"], A.utf8(_id_labels(b.t_ids[rows])), off), *radii])
     rows = np.flatnonzero(b.t_out)
     off = A.offsets_of(_counts(t_frame[rows], b.K))
     vel = np.zeros((len(rows), 3), _F32)
