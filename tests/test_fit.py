@@ -155,3 +155,52 @@ def test_fit_cli_errors_are_one_line(tmp_path, monkeypatch, args, expect):
     r = CliRunner().invoke(app, ["fit", *args])
     assert expect in one_error_line(r)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_bench_accuracy_reads_the_fitted_rows():
+    """The bench's tables with fitted twins: both variants rendered, and the IMM-vs-single reading computed from
+    the numbers (here the fitted IMM is ahead overall, the unfitted one is not)."""
+    from immmot.bench.accuracy import FIT_SUFFIX, METRICS, SINGLE_MODELS, render_markdown
+
+    def run(amota: float) -> dict:
+        o = dict.fromkeys(METRICS, 1.0) | {"amota": amota}
+        return {"overall": o, "per_class": {"car": dict(o), "pedestrian": dict(o) | {"amota": amota - 0.1}}}
+
+    runs = {"8_full": run(0.60), "8_full" + FIT_SUFFIX: run(0.70)}
+    for k, m in enumerate(SINGLE_MODELS):
+        runs[f"single_{m}"] = run(0.62 - 0.01 * k)
+        runs[f"single_{m}{FIT_SUFFIX}"] = run(0.65 - 0.01 * k)
+    fit = {"train_world": {"scenes": 2, "seed": 1011, "samples": 80, "split": "synth_train"}, "seconds": 1.0,
+           "classes": {}}
+    md = render_markdown({"world": {"scenes": 2, "seed": 11, "samples": 80, "split": "synth_val"},
+                          "parts": ["models"], "runs": runs, "fit": fit})
+    assert md.count("## Figure 6") == 2 and "with the noise fitted on the training world" in md
+    readings = [ln for ln in md.splitlines() if ln.startswith("IMM (row 8) overall AMOTA")]
+    assert len(readings) == 2
+    assert "0.600, best single-model configuration CV 0.620: the IMM is not ahead overall" in readings[0]
+    assert "0.700, best single-model configuration CV 0.650: the IMM is ahead overall" in readings[1]
+    assert "classes where some single model is ahead of it: car, pedestrian" in readings[0]
+    assert readings[1].endswith("classes where some single model is ahead of it: none.")
+
+
+def test_fitted_transitions_are_written_as_valid_probabilities():
+    """Rounded to four digits, a fitted Markov matrix and initial vector still sum to 1 and load as a config."""
+    import dataclasses
+
+    from immmot.config.tree import tracker_config_from_mapping
+    from immmot.fit.measurement import MeasurementFit
+    from immmot.fit.preset import ClassFit, FitResult
+    from immmot.fit.process import TransitionFit, uniform_markov
+
+    base = TrackerConfig()
+    imm = dataclasses.replace(base.motion.classes["car"].imm,
+                              markov=uniform_markov(0.98717, ("CV", "CA", "CTRV", "CTRA")),
+                              initial=(0.288314, 0.0599312, 0.3000004, 0.3517544))
+    cf = ClassFit(MeasurementFit(base.motion.classes["car"].measurement, 0, True, (0.0,) * 9),
+                  transitions=TransitionFit(imm, 0.98717, 0.0, 0.0))
+    mapping = FitResult({"car": cf}, base, 1, 1).mapping()
+    written = mapping["motion"]["classes"]["car"]["imm"]
+    assert all(abs(sum(row) - 1.0) < 1e-12 for row in written["markov"]) and abs(sum(written["initial"]) - 1) < 1e-12
+    cfg = tracker_config_from_mapping(mapping)
+    np.testing.assert_allclose(cfg.motion.classes["car"].imm.markov, imm.markov, atol=1e-4)
+    np.testing.assert_allclose(cfg.motion.classes["car"].imm.initial, imm.initial, atol=1e-4)

@@ -18,6 +18,14 @@ split, computed by :mod:`immmot.eval.fast` (tested equal to the devkit's ``Track
   ground-truth trajectories, by motion regime (:mod:`immmot.bench.motion_accuracy`), when
   that module is present.
 
+With ``train_scenes`` > 0 (``--train-scenes``, default 20) a training world of that many other
+scenes (seed ``--train-seed``, default the benchmark seed + 1000; never the evaluated scenes) is
+made, ``immmot fit`` estimates the full method's noise on it (R per class, Q of all four models
+of every class, the IMM's stay and initial probabilities), and every run is repeated with that
+noise laid over its configuration (``<run>+fit``): table 3, figure 6 and table 8 on the
+validation world with the paper's noise and with the fitted one, the fit's estimates beside the
+preset's, and whether the IMM is ahead of every single model in each case.
+
 Runs that resolve to the same tracker config are tracked and scored once. Runs go to
 ``--workers`` processes (with ``--devkit`` its evaluation dominates: docs/bench/eval_fast.md
 measures one run of the 20-scene world both ways). Output in ``--out``: ``accuracy.json``,
@@ -94,8 +102,15 @@ def _track_and_score(run: Run, root: str, version: str, split: str, out_dir: str
             "per_class": {c: row(m) for c, m in s.per_class.items()}}
 
 
+FIT_SUFFIX = "+fit"
+"""Runs with the noise fitted on the training world laid over them are named ``<run>+fit``."""
+TRAIN_SEED_OFFSET = 1000
+"""The training world's default seed is the benchmark world's plus this: other scenes, never the evaluated ones."""
+
+
 def run_accuracy(out: Path, *, scenes: int = 20, seed: int = 11, workers: int = 1, quick: bool = False,
                  only: list[str] | None = None, force: bool = False, world: Path | None = None,
+                 train_scenes: int = 20, train_seed: int | None = None,
                  devkit: bool = False, echo: Callable[[str], None] = print) -> dict:
     """Run the parts, write ``accuracy.json`` / ``accuracy.md`` / plots into ``out``; returns the JSON."""
     parts = list(only or PARTS)
@@ -111,7 +126,15 @@ def run_accuracy(out: Path, *, scenes: int = 20, seed: int = 11, workers: int = 
     with AtomicFolder(out, overwrite=force, marker=MARKER, what="benchmark outputs", maker="`immmot bench accuracy`",
                       marker_text="made by immmot bench accuracy; replaced by the next run with --force\n") as folder:
         tmp = folder.tmp
-        doc = _run(tmp, parts, scenes, seed, workers, quick, echo, devkit)
+        if train_scenes < 0:
+            raise InputError(f"--train-scenes must be >= 0, got {train_scenes}")
+        train = None
+        if train_scenes and not quick:
+            train = (train_scenes, seed + TRAIN_SEED_OFFSET if train_seed is None else train_seed)
+            if train[1] == seed:
+                raise InputError(f"--train-seed {train[1]} is the benchmark world's own seed: the fit would see "
+                                 "the scenes it is evaluated on")
+        doc = _run(tmp, parts, scenes, seed, workers, quick, echo, devkit, train)
         doc["seconds"] = time.perf_counter() - t_start
         (tmp / "accuracy.json").write_text(json.dumps(doc, indent=1))
         (tmp / "accuracy.md").write_text(render_markdown(doc))
@@ -122,8 +145,45 @@ def run_accuracy(out: Path, *, scenes: int = 20, seed: int = 11, workers: int = 
     return doc
 
 
+def _fit_on_training_world(tmp: Path, train: tuple[int, int], workers: int, echo: Callable[[str], None]) -> dict:
+    """A training world (other seed, every scene in the training split), the fit of the full method's noise on
+    it (:func:`immmot.fit.preset.fit`, all four models of every class), its preset written as ``fitted.yaml``."""
+    from immmot.config.tree import load_tracker_config
+    from immmot.data.nuscenes.reader import iter_frames
+    from immmot.data.nuscenes.results import load_detections
+    from immmot.fit.preset import fit, provenance, render_preset
+    from immmot.synth.pipeline import TRAIN_SPLIT, generate, load_synth_config
+
+    n, train_seed = train
+    wcfg = load_synth_config(REPO / "configs" / "synth_demo.yaml",
+                             [f"world.n_scenes={n}", f"world.seed={train_seed}", f"train_scenes={n}", "points=false"])
+    root = tmp / "train_world"
+    t0 = time.perf_counter()
+    g = generate(wcfg, root, overwrite=True, workers=workers)
+    echo(f"training world: {n} scenes (seed {train_seed}), {g.n_samples} samples in {time.perf_counter() - t0:.0f} s")
+    t0 = time.perf_counter()
+    dets, _ = load_detections(g.detections_path)
+    result = fit(iter_frames(root, wcfg.version, TRAIN_SPLIT, dets), load_tracker_config(FULL), all_models=True,
+                 echo=lambda line: echo("  fit: " + line))
+    seconds = time.perf_counter() - t0
+    (tmp / "fitted.yaml").write_text(render_preset(
+        result, "ablation/8_full.yaml",
+        provenance(f"synthetic world of `immmot synth --scenes {n} --seed {train_seed} --set train_scenes={n}`",
+                   wcfg.version, TRAIN_SPLIT, "configs/ablation/8_full.yaml")))
+    shutil.rmtree(root)
+    classes = {c: {"matches": f.measurement.matches, "tracks": f.tracks, "steps": f.steps,
+                   "r_kept": f.measurement.kept, "models": {m: mf.psds for m, mf in f.models.items()},
+                   "p_stay": None if f.transitions is None else f.transitions.p_stay,
+                   "initial": None if f.transitions is None else list(f.transitions.imm.initial),
+                   "measurement": {k: getattr(f.measurement.noise, k) for k in
+                                   ("std_xy", "std_z", "std_w", "std_l", "std_h", "std_vxy", "std_theta")}}
+               for c, f in result.classes.items()}
+    return {"train_world": {"scenes": n, "seed": train_seed, "samples": g.n_samples, "split": TRAIN_SPLIT},
+            "seconds": seconds, "preset": "fitted.yaml", "overrides": result.overrides(), "classes": classes}
+
+
 def _run(tmp: Path, parts: list[str], scenes: int, seed: int, workers: int, quick: bool,
-         echo: Callable[[str], None], devkit: bool = False) -> dict:
+         echo: Callable[[str], None], devkit: bool = False, train: tuple[int, int] | None = None) -> dict:
     from immmot.synth.pipeline import VAL_SPLIT, generate, load_synth_config
 
     over = [f"world.n_scenes={scenes}", f"world.seed={seed}", "points=false"]
@@ -139,6 +199,9 @@ def _run(tmp: Path, parts: list[str], scenes: int, seed: int, workers: int, quic
                  "machine": {"cpus": os.cpu_count(), "load_start": os.getloadavg()[0], "workers": workers},
                  "parts": parts, "runs": {}, "evaluation": "nuScenes devkit" if devkit else "immmot.eval.fast"}
     runs = planned_runs(parts)
+    if runs and train is not None:
+        doc["fit"] = _fit_on_training_world(tmp, train, workers, echo)
+        runs += [Run(r.name + FIT_SUFFIX, r.config, r.overrides + tuple(doc["fit"]["overrides"])) for r in runs]
     if runs:
         echo(f"tracking and scoring {len(runs)} configurations with {workers} worker(s) "
              f"({'the devkit' if devkit else 'the fast evaluation'}) ...")
@@ -198,40 +261,96 @@ def _has(doc: dict, *names: str) -> bool:
     return all(n in doc["runs"] for n in names)
 
 
+def _fit_table(fit: dict) -> list[str]:
+    """The fit's estimates per class beside the base preset's (configs/ablation/8_full.yaml)."""
+    from immmot.config.tree import load_tracker_config
+
+    base = load_tracker_config(FULL).motion.classes
+    lines = ["## The fitted noise beside the base preset's (fitted / base)", "",
+             "| class | matches | tracks | std_xy m | std_theta rad | std_vxy m/s | q_acc CV | q_jerk CA | "
+             "q_omega CTRV | q_omega CTRA | p_stay |", "|" + "---|" * 11]
+    for c, f in fit["classes"].items():
+        m, b = f["measurement"], base[c]
+        mods = f["models"]
+
+        def q(model: str, key: str) -> str:
+            got = mods.get(model, {}).get(key)
+            return "-" if got is None else f"{got:.3g} / {getattr(b.model_noise(model)[0], key):.3g}"
+
+        p = "-" if f["p_stay"] is None else f"{f['p_stay']:.3f} / {min(b.imm.markov[i][i] for i in range(len(b.imm.models))):.3f}"
+        lines.append(f"| {c} | {f['matches']} | {f['tracks']} | {m['std_xy']:.3g} / {b.measurement.std_xy:.3g} | "
+                     f"{m['std_theta']:.3g} / {b.measurement.std_theta:.3g} | {m['std_vxy']:.3g} / "
+                     f"{b.measurement.std_vxy:.3g} | {q('CV', 'q_acc')} | {q('CA', 'q_jerk')} | {q('CTRV', 'q_omega')} | "
+                     f"{q('CTRA', 'q_omega')} | {p} |")
+    return lines + [""]
+
+
+def _reading(runs: dict, sfx: str) -> list[str]:
+    """Whether the full method (row 8) is ahead of every single-model configuration, overall and per class."""
+    names = [f"single_{m}{sfx}" for m in SINGLE_MODELS]
+    full = f"8_full{sfx}"
+    if not all(n in runs for n in [full, *names]):
+        return []
+    best = max(names, key=lambda n: runs[n]["overall"]["amota"])
+    ahead = runs[full]["overall"]["amota"] > runs[best]["overall"]["amota"]
+    lost = [c for c in TRACKING_CLASSES if c in runs[full]["per_class"]
+            and runs[full]["per_class"][c]["amota"] < max(runs[n]["per_class"].get(c, {}).get("amota", float("nan"))
+                                                          for n in names)]
+    return [f"IMM (row 8) overall AMOTA {runs[full]['overall']['amota']:.3f}, best single-model configuration "
+            f"{best.removeprefix('single_').removesuffix(sfx)} {runs[best]['overall']['amota']:.3f}: the IMM is "
+            f"{'ahead' if ahead else 'not ahead'} overall; classes where some single model is ahead of it: "
+            f"{', '.join(lost) if lost else 'none'}.", ""]
+
+
 def render_markdown(doc: dict) -> str:
     """All tables of the results, as markdown."""
     w = doc["world"]
     lines = [f"# immmot bench accuracy: {w['scenes']} synthetic scenes (seed {w['seed']}), split {w['split']}, "
              f"{w['samples']} samples", ""]
     runs = doc["runs"]
+    fit = doc.get("fit")
+    variants = [("", "")] + ([(FIT_SUFFIX, " with the noise fitted on the training world")] if fit else [])
+    if fit:
+        tw = fit["train_world"]
+        lines += [f"Fitted rows (`{FIT_SUFFIX}`): each configuration with the noise `immmot fit` estimated on a "
+                  f"training world of {tw['scenes']} other scenes (seed {tw['seed']}, {tw['samples']} samples, "
+                  f"split {tw['split']}; the evaluated scenes are never seen), laid over it: R per class, Q per "
+                  f"model, the IMM's stay and initial probabilities (`fitted.yaml`; fit {fit['seconds']:.0f} s).", ""]
     head = [k.upper() for k in METRICS]
-    rows3 = [n for n in sorted(runs) if n[:1].isdigit()]
-    if "table3" in doc["parts"] and rows3:
-        lines += ["## Table 3: DBSE / IMM / DW", "", "| row | config | " + " | ".join(head) + " |",
-                  "|" + "---|" * (len(head) + 2)]
-        for n in rows3:
-            lines.append(f"| {n.split('_')[0]} | {n} | {_cells(runs[n]['overall'])} |")
-        lines.append("")
-    if "models" in doc["parts"] and _has(doc, "8_full"):
-        names = ["8_full"] + [f"single_{m}" for m in SINGLE_MODELS if f"single_{m}" in runs]
-        lines += ["## Figure 6: AMOTA per class, IMM against one model for every class", "",
-                  "| class | " + " | ".join("IMM (row 8)" if n == "8_full" else n.split("_")[1] for n in names) + " |",
-                  "|" + "---|" * (len(names) + 1)]
-        for c in TRACKING_CLASSES:
-            vals = [runs[n]["per_class"].get(c, {}).get("amota", float("nan")) for n in names]
-            lines.append(f"| {c} | " + " | ".join(_fmt(v, "amota") for v in vals) + " |")
-        vals = [runs[n]["overall"]["amota"] for n in names]
-        lines += ["| **all** | " + " | ".join(_fmt(v, "amota") for v in vals) + " |", ""]
-    if "lifecycle" in doc["parts"] and _has(doc, "8_full"):
-        names = ["8_full"] + [f"lifecycle_{k}" for k in LIFECYCLES if f"lifecycle_{k}" in runs]
-        label = {"8_full": "paper's per-class mix (row 8)", "lifecycle_dw": "DW for every class",
-                 "lifecycle_count": "max-age (count) for every class",
-                 "lifecycle_confidence": "max-age + confidence for every class"}
-        lines += ["## Table 8: lifecycles (IMM and DBSE on)", "", "| lifecycle | " + " | ".join(head) + " |",
-                  "|" + "---|" * (len(head) + 1)]
-        for n in names:
-            lines.append(f"| {label[n]} | {_cells(runs[n]['overall'])} |")
-        lines.append("")
+    for sfx, title in variants:
+        rows3 = [n for n in sorted(runs) if n[:1].isdigit() and n.endswith(sfx) and (sfx or FIT_SUFFIX not in n)]
+        if "table3" in doc["parts"] and rows3:
+            lines += [f"## Table 3: DBSE / IMM / DW{title}", "", "| row | config | " + " | ".join(head) + " |",
+                      "|" + "---|" * (len(head) + 2)]
+            for n in rows3:
+                lines.append(f"| {n.split('_')[0]} | {n} | {_cells(runs[n]['overall'])} |")
+            lines.append("")
+    for sfx, title in variants:
+        if "models" in doc["parts"] and _has(doc, "8_full" + sfx):
+            names = ["8_full" + sfx] + [f"single_{m}{sfx}" for m in SINGLE_MODELS if f"single_{m}{sfx}" in runs]
+            lines += [f"## Figure 6: AMOTA per class, IMM against one model for every class{title}", "",
+                      "| class | " + " | ".join("IMM (row 8)" if n.startswith("8_full") else
+                                               n.split("_")[1].removesuffix(sfx) for n in names) + " |",
+                      "|" + "---|" * (len(names) + 1)]
+            for c in TRACKING_CLASSES:
+                vals = [runs[n]["per_class"].get(c, {}).get("amota", float("nan")) for n in names]
+                lines.append(f"| {c} | " + " | ".join(_fmt(v, "amota") for v in vals) + " |")
+            vals = [runs[n]["overall"]["amota"] for n in names]
+            lines += ["| **all** | " + " | ".join(_fmt(v, "amota") for v in vals) + " |", ""]
+            lines += _reading(runs, sfx)
+    for sfx, title in variants:
+        if "lifecycle" in doc["parts"] and _has(doc, "8_full" + sfx):
+            names = ["8_full" + sfx] + [f"lifecycle_{k}{sfx}" for k in LIFECYCLES if f"lifecycle_{k}{sfx}" in runs]
+            label = {"8_full": "paper's per-class mix (row 8)", "lifecycle_dw": "DW for every class",
+                     "lifecycle_count": "max-age (count) for every class",
+                     "lifecycle_confidence": "max-age + confidence for every class"}
+            lines += [f"## Table 8: lifecycles (IMM and DBSE on){title}", "",
+                      "| lifecycle | " + " | ".join(head) + " |", "|" + "---|" * (len(head) + 1)]
+            for n in names:
+                lines.append(f"| {label[n.removesuffix(sfx)]} | {_cells(runs[n]['overall'])} |")
+            lines.append("")
+    if fit:
+        lines += _fit_table(fit)
     if "dbse" in doc["parts"]:
         pairs = [(a, b) for a, b in (("5_imm_dw", "8_full"), ("1_baseline", "2_dbse")) if _has(doc, a, b)]
         for a, b in pairs:
@@ -264,10 +383,17 @@ def _plots(doc: dict, out: Path) -> None:
     import numpy as np
 
     runs = doc["runs"]
-    rows3 = [n for n in sorted(runs) if n[:1].isdigit()]
+    rows3 = [n for n in sorted(runs) if n[:1].isdigit() and FIT_SUFFIX not in n]
     if rows3:
         fig, ax = plt.subplots(figsize=(8, 3.5))
-        ax.bar(range(len(rows3)), [runs[n]["overall"]["amota"] for n in rows3], color="#4c72b0")
+        fitted = all(n + FIT_SUFFIX in runs for n in rows3)
+        wd = 0.4 if fitted else 0.8
+        ax.bar(np.arange(len(rows3)) - (wd / 2 if fitted else 0), [runs[n]["overall"]["amota"] for n in rows3], wd,
+               color="#4c72b0", label="preset noise")
+        if fitted:
+            ax.bar(np.arange(len(rows3)) + wd / 2, [runs[n + FIT_SUFFIX]["overall"]["amota"] for n in rows3], wd,
+                   color="#dd8452", label="fitted noise")
+            ax.legend(fontsize=8)
         ax.set_xticks(range(len(rows3)), rows3, rotation=30, ha="right")
         ax.set_ylabel("AMOTA")
         ax.set_title("Table 3: DBSE / IMM / DW")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
@@ -25,6 +25,10 @@ def accuracy(
     quick: Annotated[bool, typer.Option(help="A one-scene world: a smoke test (a few minutes on 2 cores).")] = False,
     only: Annotated[str, typer.Option(help="Comma-separated parts: table3,models,lifecycle,dbse,motion.")] = "",
     force: Annotated[bool, typer.Option(help="Replace an existing results folder.")] = False,
+    train_scenes: Annotated[int, typer.Option(
+        help="Scenes of the training world the noise is fitted on (0: no fit; other scenes than the evaluated).")] = 20,
+    train_seed: Annotated[Optional[int], typer.Option(
+        help="Seed of the training world (default: --seed + 1000).")] = None,
     devkit: Annotated[bool, typer.Option(
         help="Score with the nuScenes devkit itself instead of the fast evaluation (same metrics, slower).")] = False,
 ) -> None:
@@ -35,6 +39,7 @@ def accuracy(
 
     user_errors(run_accuracy)(out, scenes=scenes, seed=seed, workers=workers or _workers_default(), quick=quick,
                               only=[s.strip() for s in only.split(",") if s.strip()], force=force, devkit=devkit,
+                              train_scenes=train_scenes, train_seed=train_seed,
                               echo=typer.echo)
 
 

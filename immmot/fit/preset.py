@@ -75,8 +75,8 @@ class FitResult:
             if f.models:
                 d["models"] = {m: {"noise": {k: _r(v) for k, v in mf.psds.items()}} for m, mf in f.models.items()}
             if f.transitions is not None and f.transitions.imm is not self.base.motion.classes[c].imm:
-                d["imm"] = {"markov": [[_r(v) for v in row] for row in f.transitions.imm.markov],
-                            "initial": [_r(v) for v in f.transitions.imm.initial]}
+                d["imm"] = {"markov": [_stochastic(row, i) for i, row in enumerate(f.transitions.imm.markov)],
+                            "initial": _stochastic(f.transitions.imm.initial)}
             if d:
                 classes[c] = d
         return {"motion": {"classes": classes}} if classes else {}
@@ -85,6 +85,16 @@ class FitResult:
 def _r(v: float) -> float:
     """Four significant digits: what an estimate from a few thousand samples supports."""
     return float(f"{v:.4g}")
+
+
+def _stochastic(p, keep: int | None = None) -> list[float]:
+    """A probability vector rounded by :func:`_r`, entry ``keep`` (default: the largest) set to one minus the
+    others, so that the written vector still sums to 1 (the config checks it)."""
+    p = list(p)
+    k = max(range(len(p)), key=lambda i: p[i]) if keep is None else keep
+    out = [_r(v) for v in p]
+    out[k] = round(1.0 - sum(v for i, v in enumerate(out) if i != k), 12)
+    return out
 
 
 def _flatten(d: dict, prefix: str = "") -> list[tuple[str, object]]:
@@ -99,8 +109,12 @@ def _flatten(d: dict, prefix: str = "") -> list[tuple[str, object]]:
 
 
 def fit(frames: Iterable[Frame], base: TrackerConfig, *, seed: int = 0, classes: Iterable[str] | None = None,
-        max_tracks: int = MAX_TRACKS, echo: Callable[[str], None] = lambda s: None) -> FitResult:
-    """Fit R, per-model Q and the IMM's transitions of every class (``classes``: these only) on labelled frames."""
+        all_models: bool = False, max_tracks: int = MAX_TRACKS,
+        echo: Callable[[str], None] = lambda s: None) -> FitResult:
+    """Fit R, per-model Q and the IMM's transitions of every class (``classes``: these only) on labelled frames.
+
+    ``all_models``: Q of all four models of every class, also those its IMM does not use (for runs that
+    track a class with another model, as the single-model comparisons do)."""
     frames = list(frames)
     tracks, res = read_frames(frames, base.preprocess.score_thresholds())
     echo(f"read {len(frames)} frames of {tracks.scenes} scenes: {len(tracks.label)} ground-truth tracks, "
@@ -120,7 +134,7 @@ def fit(frames: Iterable[Frame], base: TrackerConfig, *, seed: int = 0, classes:
                  f"{tr.steps} predicted steps: Q and transitions kept")
             continue
         z = measurements(tr, mfit.noise, seed)
-        for m in imm.models:
+        for m in (MODEL_NAMES if all_models else imm.models):
             base_noise = cm.model_noise(m)[0]
             cf.models[m] = fit_model_noise(tr, z, m, base_noise, mfit.noise)
         if len(imm.models) > 1:
