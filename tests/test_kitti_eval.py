@@ -134,6 +134,18 @@ def test_van_matched_by_a_car_track_does_not_count() -> None:
     assert (h["gt_dets"], h["tracker_dets"], h["HOTA"]) == (5, 5, pytest.approx(1.0))
 
 
+def test_person_label_is_read_and_ignored_for_pedestrian(tmp_path) -> None:
+    """KITTI tracking labels spell a sitting person ``Person``: the file reads, and a pedestrian track on it is
+    neither TP nor FP (as on ``Person_sitting``)."""
+    rows = [(f, 4, "Person", 6.0, 12.0 + f, None) for f in range(3)]
+    path = tmp_path / "0000.txt"
+    path.write_text("".join(f"{f} {i} {t} 0 0 0 10 10 50 80 1.7 0.6 0.8 {x} 1.6 {z} 0\n" for f, i, t, x, z, _ in rows))
+    assert list(read_kitti_tracking(path).type) == ["Person"] * 3
+    on_person = [(f, 9, "Pedestrian", 6.0, 12.0 + f, 0.9) for f in range(3)]
+    p = _protocol(on_person, rows, cls="Pedestrian")
+    assert (p.best.tp, p.best.fp, p.best.ignored_matches) == (0, 0, 3)
+
+
 def _low_score_case(b_scores) -> tuple[list, list]:
     """40 frames of one car: track A (0.9) in frames 0-29, track B (``b_scores``) in 30-39, ghost C (0.2) 0-4."""
     gt = _cars(40, ids=(1,))

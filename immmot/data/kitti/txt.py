@@ -190,9 +190,10 @@ TRACKING_FIELDS: tuple[str, ...] = (
     "h", "w", "l", "x", "y", "z", "rot_y", "score",
 )
 KITTI_TYPES: tuple[str, ...] = (
-    "Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare",
+    "Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc", "DontCare", "Person",
 )
-"""Object types of KITTI labels."""
+"""Object types of KITTI labels (the tracking labels spell a sitting person ``Person``, the object
+benchmark's ``Person_sitting``: both are read, and the evaluation ignores both for Pedestrian)."""
 
 
 @dataclass(frozen=True, slots=True)
