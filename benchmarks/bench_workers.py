@@ -57,13 +57,14 @@ def _series(cli: list[str], world: Path, tmp: Path, counts: list[int], repeats: 
 
 def _table(title: str, times: dict[int, list[float]], lines: dict[int, str], same: bool) -> list[str]:
     base = statistics.median(times[min(times)])
-    rows = [f"### {title}", "", "| workers | wall s (median) | runs | vs 1 worker | frames/s overall (its speed line) |",
+    rows = [f"### {title}", "",
+            "| workers | wall s (median) | runs | vs 1 worker | frames/s overall (its speed line) |",
             "|---|---|---|---|---|"]
     for w, ts in times.items():
         m = statistics.median(ts)
         fps = re.search(r"(\d+) frames/s overall", lines[w])
         rows.append(f"| {w} | {m:.2f} | {', '.join(f'{t:.2f}' for t in ts)} | {base / m:.2f}x | "
-                    f"{fps.group(1) if fps else "-"} |")
+                    f"{fps.group(1) if fps else '-'} |")
     rows += ["", f"Results byte-identical across every run: **{'yes' if same else 'NO'}**.", ""]
     return rows
 

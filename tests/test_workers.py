@@ -139,7 +139,7 @@ class ScenesSource:
     def __init__(self, fail_scene: int | None = None, die_scene: int | None = None,
                  interrupt_mark: Path | None = None) -> None:
         self.fail_scene, self.die_scene = fail_scene, die_scene
-        self.interrupt_mark = interrupt_mark  # the second pass over scene s2 (the recording's) sends the parent a Ctrl-C
+        self.interrupt_mark = interrupt_mark  # scene s2's second pass (the recording's) sends the parent a Ctrl-C
 
     def describe(self) -> list[str]:
         return []

@@ -26,7 +26,8 @@ def fit(
         help="KITTI: root holding pointrcnn_<Class>_<split>/<seq>.txt (one class: its preset is the base).")] = None,
     kitti_calib: Annotated[Optional[Path], typer.Option(help="KITTI: folder of <seq>.txt calibration files.")] = None,
     kitti_labels: Annotated[Optional[Path], typer.Option(help="KITTI: folder of <seq>.txt label files.")] = None,
-    kitti_classes: Annotated[Optional[str], typer.Option(help="KITTI: the class to fit (Car, Pedestrian, Cyclist).")] = None,
+    kitti_classes: Annotated[Optional[str], typer.Option(
+        help="KITTI: the class to fit (Car, Pedestrian, Cyclist).")] = None,
     seqs: Annotated[Optional[str], typer.Option(help="KITTI: comma-separated sequences.")] = None,
     seed: Annotated[int, typer.Option(help="Seed of the measurement noise the likelihoods are computed on.")] = 0,
     force: Annotated[bool, typer.Option(help="Replace an existing preset file.")] = False,

@@ -277,11 +277,12 @@ def _fit_table(fit: dict) -> list[str]:
             got = mods.get(model, {}).get(key)
             return "-" if got is None else f"{got:.3g} / {getattr(b.model_noise(model)[0], key):.3g}"
 
-        p = "-" if f["p_stay"] is None else f"{f['p_stay']:.3f} / {min(b.imm.markov[i][i] for i in range(len(b.imm.models))):.3f}"
+        stay = min(b.imm.markov[i][i] for i in range(len(b.imm.models)))
+        p = "-" if f["p_stay"] is None else f"{f['p_stay']:.3f} / {stay:.3f}"
         lines.append(f"| {c} | {f['matches']} | {f['tracks']} | {m['std_xy']:.3g} / {b.measurement.std_xy:.3g} | "
                      f"{m['std_theta']:.3g} / {b.measurement.std_theta:.3g} | {m['std_vxy']:.3g} / "
-                     f"{b.measurement.std_vxy:.3g} | {q('CV', 'q_acc')} | {q('CA', 'q_jerk')} | {q('CTRV', 'q_omega')} | "
-                     f"{q('CTRA', 'q_omega')} | {p} |")
+                     f"{b.measurement.std_vxy:.3g} | {q('CV', 'q_acc')} | {q('CA', 'q_jerk')} | "
+                     f"{q('CTRV', 'q_omega')} | {q('CTRA', 'q_omega')} | {p} |")
     return lines + [""]
 
 
