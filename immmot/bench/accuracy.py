@@ -268,7 +268,7 @@ def _fit_table(fit: dict) -> list[str]:
     base = load_tracker_config(FULL).motion.classes
     lines = ["## The fitted noise beside the base preset's (fitted / base)", "",
              "| class | matches | tracks | std_xy m | std_theta rad | std_vxy m/s | q_acc CV | q_jerk CA | "
-             "q_omega CTRV | q_omega CTRA | p_stay |", "|" + "---|" * 11]
+             "q_omega CTRV | q_omega CTRA | p_stay (base: its smallest) |", "|" + "---|" * 11]
     for c, f in fit["classes"].items():
         m, b = f["measurement"], base[c]
         mods = f["models"]
