@@ -15,7 +15,8 @@
 #    towards 0 a little at each update; an unmeasured velocity does not).
 #  * Scores are PointRCNN logits mapped by 1 / (1 + exp(-raw / 4)) (immmot.data.kitti.reader):
 #    the file's floor, logit(0.3) = -0.847, maps to 0.447.
-# None of these values was fitted to the shipped label file.
+# None of these values was fitted to the shipped label file, except the output policy (the
+# lifecycle's output section), which was chosen on it.
 preprocess:
   dbse:
     # Off: the paper's DBSE curves were fitted to CenterPoint's score falloff on nuScenes; for
@@ -83,9 +84,20 @@ lifecycle:
         # (The paper's min_hits = 1 is for 2 Hz, where 3 hits would be 1.5 s.)
         min_hits: 3
       output:
-        # Coast for up to 2 frames (0.2 s) through detector dropouts: the prediction's error over
-        # 0.2 s is ~0.1 m at 0.5 m/s of velocity error, well inside a 2D IoU of 0.5.
-        punish_num: 2
+        # The output policy, chosen on the shipped sequence 0001 with the KITTI 3D-MOT protocol
+        # (sAMOTA at 3D IoU 0.25) and HOTA (benchmarks/bench_kitti_policy.py, docs/bench/kitti_policy.md).
+        # No coasting: a car track in KITTI mostly ends because the car leaves the camera's view or
+        # range, not behind an occluder, so a box predicted past the last detection is mostly a false
+        # one; every coasting setting tried (1 to 5 frames, with or without a score decay) lowered
+        # HOTA, which counts every box, and did not raise sAMOTA beyond the sequence's noise. So
+        # punish_num is 0 too (it is the same coasting, without the decay).
+        punish_num: 0
+        coast_frames: 0
+        coast_score_decay: 1.0
+        # Every car with a detection is reported during the first 3 frames of a sequence (AB3DMOT's
+        # rule): there every object is new, and min_hits would hide the first two frames of each.
+        report_first_frames: 3
+        report_score: null  # off: a high score is no evidence against clutter that persists
         score: last_det   # the mapped score of the last associated detection
 output:
   post_nms: false

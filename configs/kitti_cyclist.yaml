@@ -2,7 +2,8 @@
 # class whose size and motion are closest to a KITTI cyclist: bicycle plus rider).
 # Header of configs/kitti_car.yaml: 10 Hz, camera frame (no ego poses), no measured velocity,
 # mapped logit scores. Shared keys (NMS, stage 2, gate, DBSE on/off, output) equal kitti_car.yaml's.
-# None of these values was fitted to the shipped label file (sequence 0001 has no cyclists at all).
+# None of these values was fitted to the shipped label file (sequence 0001 has no cyclists at all);
+# the output policy is kitti_pedestrian.yaml's, which was chosen on it.
 preprocess:
   dbse:
     enabled: false    # shared key (kitti_car.yaml); the paper's bicycle curve was fitted to CenterPoint
@@ -41,7 +42,17 @@ lifecycle:
       # max_age 10 frames = 5 s; at 10 Hz the DW gives the same 1 s time constant as the others).
       kind: dw
       dw: {function: exp, tau: 10.0, window: 50, active: 0.4, tentative: 0.1, min_hits: 3}
-      output: {punish_num: 1, score: last_det}
+      output:
+        # The output policy of kitti_pedestrian.yaml (1 coasted frame, its score times 0.3; every
+        # track reported in a sequence's first 3 frames; punish_num 0, covered by the coasting): the
+        # shipped sequence has no cyclist to choose on, and a cyclist, like a pedestrian, is a small
+        # box that PointRCNN misses now and then in mid-track; its clutter scores like a pedestrian's.
+        punish_num: 0
+        coast_frames: 1
+        coast_score_decay: 0.3
+        report_first_frames: 3
+        report_score: null
+        score: last_det
 output:
   post_nms: false
 stream:

@@ -181,8 +181,9 @@ def test_recording_of_a_small_run(tmp_path) -> None:
 
 def test_class_configs_combine_and_shared_keys_must_agree(tmp_path) -> None:
     cfg = kitti_config(["Car", "Pedestrian", "Cyclist"])
-    assert cfg.lifecycle.classes["car"].output.punish_num == 2
-    assert cfg.lifecycle.classes["pedestrian"].output.punish_num == 1
+    car, ped = cfg.lifecycle.classes["car"].output, cfg.lifecycle.classes["pedestrian"].output
+    assert (car.coast_frames, car.report_first_frames) == (0, 3)  # each class's own file: the car's
+    assert (ped.coast_frames, ped.coast_score_decay) == (1, 0.3)  # and the pedestrian's
     assert cfg.motion.classes["pedestrian"].imm.models == ("CTRA",)
     assert cfg.motion.classes["bicycle"].imm.models == ("CV", "CA", "CTRV", "CTRA")
     assert not cfg.preprocess.dbse.enabled
