@@ -98,6 +98,9 @@ def rescale_frame_rate(cfg: TrackerConfig, from_hz: float, to_hz: float) -> Trac
       ``count.score_decay`` (its reported score decays by that factor per unmatched frame). They bridge
       an isolated missed detection in the output, and detector misses are per-frame events; x k would
       report every track born from clutter for ``1 + k punish_num`` frames instead of ``1 + punish_num``.
+    * The output policy (``output.coast_frames``, ``coast_score_decay``, ``report_first_frames``,
+      ``report_score``), for the reason ``punish_num`` stays: frames of missed detections and a
+      scene's first frames are counted in frames of the source a preset was chosen on.
     * ``min_hits`` (associated detections before a track is ACTIVE): evidence counted in detections.
     * Per-detection quantities: score filters, DBSE, NMS, association metrics and thresholds,
       measurement noise. The process noise is a continuous-time PSD, integrated over each step's

@@ -5,7 +5,8 @@ tracking results format, 18 fields::
 
     frame track_id type truncated occluded alpha x1 y1 x2 y2 h w l x y z rot_y score
 
-every box the tracker reports (``FrameReport.outputs()``: confirmed tracks, all scores: the
+every box the tracker reports (``FrameReport.outputs()``: confirmed tracks, and the coasted and
+early rows of the class's output policy with their scores; all scores: the
 evaluation sweeps its own threshold), truncation and occlusion ``-1`` (unknown), the image box
 the projection of the 3D box through P2 clipped to the image, ``alpha`` from ``rot_y`` and the
 position (:mod:`immmot.data.kitti.calib`). A box with no part in front of the camera or
