@@ -80,30 +80,31 @@ def _ro(a: np.ndarray) -> np.ndarray:
 
 @dataclass
 class ClassParams:
-    """Per-class parameter tables of a tracker, indexed by label."""
+    """Per-class parameter tables of a tracker, indexed by label; the noise tables have one row per model slot
+    (:data:`MODEL_NAMES` order): each model's own Q, R and P0 (``motion.classes.<class>.models``), the class's
+    where a model does not deviate. The size entries (``q_size``, R and P0 of w, l, h) are the same in every
+    row: the sizes are one filter per track, shared by the models."""
 
     PI: np.ndarray  # (C, M, M)
     mu0: np.ndarray  # (C, M)
     mask: np.ndarray  # (C, M)
     log_floor: np.ndarray  # (C,)
-    q: np.ndarray  # (C, NQ)
-    R_diag: np.ndarray  # (C, 9) the diagonal of each class's R (R is diagonal; +inf: not measured)
-    P0: np.ndarray  # (C, 14)
+    q: np.ndarray  # (C, M, NQ) each model's process-noise parameters
+    R_diag: np.ndarray  # (C, M, 9) the diagonal of each model's R (R is diagonal; +inf: not measured)
+    P0: np.ndarray  # (C, M, 14) each model's newborn variances
 
 
 def _params(cfg: TrackerConfig) -> ClassParams:
-    imm = stack_arrays([cfg.motion.imm_for(c) for c in TRACKING_CLASSES])
-    cm = [cfg.motion.classes[c] for c in TRACKING_CLASSES]
-    deviating = [c for c in TRACKING_CLASSES if cfg.motion.classes[c].models]
-    if deviating:
-        from immmot.errors import ConfigError
-
-        raise ConfigError(f"motion.classes.{deviating[0]}.models: per-model noise is not used by this tracker build")
+    imm_cfgs = [cfg.motion.imm_for(c) for c in TRACKING_CLASSES]
+    imm = stack_arrays(imm_cfgs)
+    # each model slot's (MotionNoise, MeasurementNoise); slots a class's IMM does not use get the class's
+    noise = [[cm.model_noise(m) if m in ic.models else (cm.noise, cm.measurement) for m in MODEL_NAMES]
+             for cm, ic in zip((cfg.motion.classes[c] for c in TRACKING_CLASSES), imm_cfgs)]
     return ClassParams(
         PI=imm.markov, mu0=imm.initial, mask=imm.mask, log_floor=imm.log_mu_floor,
-        q=noise_table([c.noise for c in cm]),
-        R_diag=np.stack([np.diagonal(c.measurement.R()) for c in cm]),
-        P0=np.stack([initial_covariance_diag(c.noise, c.measurement) for c in cm]),
+        q=np.stack([noise_table([mn for mn, _ in row]) for row in noise]),
+        R_diag=np.array([[np.diagonal(me.R()) for _, me in row] for row in noise]),
+        P0=np.array([[initial_covariance_diag(mn, me) for mn, me in row] for row in noise]),
     )
 
 
@@ -129,7 +130,8 @@ class IMMBackend(Protocol):
                        rows: np.ndarray, log_mu_floor: np.ndarray, mask: np.ndarray | None = None, *,
                        inplace: bool = False) -> tuple[np.ndarray, CompactCov, np.ndarray, np.ndarray]:
         """The update of the matched rows ``rows``: the signature and in-place contract of
-        :func:`immmot.filter.cycle.update_compact`, ``R (K, 9)`` the diagonals of the measurement covariances."""
+        :func:`immmot.filter.cycle.update_compact`, ``R (K, M, 9)`` the diagonals of each model's measurement
+        covariance."""
 
     def commit(self, keep: np.ndarray, bx: np.ndarray, bC: CompactCov, bmu: np.ndarray, label_all: np.ndarray) -> None:
         """The frame's births appended (rows ``T..`` of ``label_all``: means ``bx``, covariances ``bC``,

@@ -64,12 +64,27 @@ def straight_then_manoeuvre(rng: np.random.Generator, n: int, dt: np.ndarray) ->
     return np.array(out)
 
 
-def run_against_filterpy(models: tuple[str, ...], steps: int = 30, seed: int = 0) -> None:
-    """Our IMM (4 slots, the others masked) against filterpy's IMMEstimator, every step."""
+def per_model_noise(k: int) -> tuple[mo.MotionNoise, mo.MeasurementNoise]:
+    """Noise of model slot ``k``: its own Q and core R (sizes the same in every slot), up to 4x apart."""
+    f = (1.0, 2.5, 0.4, 4.0)[k]
+    return (mo.MotionNoise(q_acc=0.8 * f, q_jerk=1.5 / f, q_omega=0.08 * f, q_yaw=0.02 / f, std_acc=1.0 + f),
+            mo.MeasurementNoise(std_xy=0.3 * f, std_z=0.2 / f, std_w=0.15, std_l=0.25, std_h=0.1, std_vxy=0.4 / f,
+                                std_theta=0.08 * f))
+
+
+def run_against_filterpy(models: tuple[str, ...], steps: int = 30, seed: int = 0, per_model: bool = False) -> None:
+    """Our IMM (4 slots, the others masked) against filterpy's IMMEstimator, every step. ``per_model``: each
+    model its own Q and R (filterpy: each KalmanFilter its own ``R`` and its model's ``Q``; ours: ``q (T, M, NQ)``,
+    ``R (K, M, 9, 9)``), else one Q and R for every model (the per-track shapes ``q (T, NQ)``, ``R (K, 9, 9)``)."""
     rng = np.random.default_rng(seed)
     me = mo.MeasurementNoise(std_xy=0.3, std_z=0.2, std_w=0.15, std_l=0.25, std_h=0.1, std_vxy=0.4, std_theta=0.08)
     R = me.R()
     q = mo.MotionNoise(q_acc=0.8, q_jerk=1.5, q_omega=0.08, q_yaw=0.02).as_array()
+    if per_model:
+        q_in = np.stack([per_model_noise(k)[0].as_array() for k in range(4)])[None]  # (1, M, NQ)
+        R_in = np.stack([per_model_noise(k)[1].R() for k in range(4)])[None]  # (1, M, 9, 9)
+    else:
+        q_in, R_in = q[None], R[None]
     m = len(models)
     PIm = rng.uniform(0.02, 1.0, (m, m)) + 4 * np.eye(m)
     PIm /= PIm.sum(axis=1, keepdims=True)
@@ -88,7 +103,7 @@ def run_against_filterpy(models: tuple[str, ...], steps: int = 30, seed: int = 0
         xi[THETA] = base[THETA] + rng.normal() * 0.05
         Pi = spd(rng, STATE_DIM)
         x[0, slots[i]], P[0, slots[i]] = xi, Pi
-        f = EKF(mo.MODELS[name], q, R)
+        f = EKF(mo.MODELS[name], q_in[0, slots[i]], R_in[0, slots[i]]) if per_model else EKF(mo.MODELS[name], q, R)
         f.x, f.P = xi[:, None].copy(), Pi.copy()
         filters.append(f)
     PI = np.zeros((1, 4, 4))
@@ -96,7 +111,6 @@ def run_against_filterpy(models: tuple[str, ...], steps: int = 30, seed: int = 0
     mu = np.zeros((1, 4))
     mu[0, slots] = mu0
     bank = IMMEstimator(filters, mu0.copy(), PIm.copy())
-    qrow = q[None]
 
     for k in range(steps):
         for f in filters:
@@ -104,7 +118,7 @@ def run_against_filterpy(models: tuple[str, ...], steps: int = 30, seed: int = 0
         mu_prev = mu.copy()
         x0, P0, cb = imm.mix(x, P, mu, PI)
         close(cb[0, slots], bank.cbar)
-        xp, Pp = imm.predict(x0, P0, dts[k:k + 1], qrow)
+        xp, Pp = imm.predict(x0, P0, dts[k:k + 1], q_in)
         bank.predict()
         for i, f in enumerate(filters):
             close(xp[0, slots[i]], f.x[:, 0])
@@ -112,7 +126,7 @@ def run_against_filterpy(models: tuple[str, ...], steps: int = 30, seed: int = 0
         xf, Pf = imm.fuse(xp, Pp, mu_prev)  # filterpy fuses the prior with the previous mu
         close(xf[0], bank.x_prior[:, 0])
         close(Pf[0], bank.P_prior)
-        x, P, mu, ll = imm.update(xp, Pp, cb, zs[k:k + 1], R[None], np.array([0]), -np.inf)
+        x, P, mu, ll = imm.update(xp, Pp, cb, zs[k:k + 1], R_in, np.array([0]), -np.inf)
         bank.update(zs[k])
         for i, f in enumerate(filters):
             close(x[0, slots[i]], f.x[:, 0])
@@ -186,6 +200,117 @@ def test_four_model_imm_matches_filterpy_imm(seed: int) -> None:
 @pytest.mark.parametrize("models", [("CV", "CTRA"), ("CA", "CTRV", "CTRA")])
 def test_model_subsets_match_filterpy_imm(models: tuple[str, ...]) -> None:
     run_against_filterpy(models, seed=3)
+
+
+@pytest.mark.parametrize("models", [MODEL_NAMES, ("CV", "CTRA")])
+def test_per_model_noise_matches_filterpy_imm(models: tuple[str, ...]) -> None:
+    """Each filterpy filter with its own R and Q: the same IMM as ours with per-model q and R."""
+    run_against_filterpy(models, seed=5, per_model=True)
+
+
+# ----------------------------------------------------------------------------- per-model R: closed forms
+
+
+def kalman(x: np.ndarray, P: np.ndarray, z: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """One plain Kalman update from the definitions (H the selection, theta innovation wrapped, Joseph form):
+    the posterior mean, covariance and log N(y; 0, S)."""
+    y = z - H_SEL @ x
+    y[MEAS_THETA] = wrap_angle(y[MEAS_THETA])
+    S = H_SEL @ P @ H_SEL.T + R
+    K = P @ H_SEL.T @ np.linalg.inv(S)
+    IKH = np.eye(STATE_DIM) - K @ H_SEL
+    ll = -0.5 * (y @ np.linalg.solve(S, y) + np.linalg.slogdet(S)[1] + MEAS_DIM * np.log(2 * np.pi))
+    return x + K @ y, IKH @ P @ IKH.T + K @ R @ K.T, float(ll)
+
+
+def shared_size_states(rng: np.random.Generator, T: int) -> tuple[np.ndarray, np.ndarray]:
+    """Predicted states of the tracker's kind: sizes equal in every model, their variances equal and decoupled."""
+    x = rng.normal(0, 2, (T, 4, STATE_DIM))
+    x[..., THETA] = rng.uniform(-2.0, 2.0, (T, 1)) + rng.normal(0, 0.05, (T, 4))
+    x[..., W:W + 3] = rng.uniform(1, 5, (T, 1, 3))
+    P = np.stack([[spd(rng, STATE_DIM) for _ in range(4)] for _ in range(T)])
+    P[:, :, W:W + 3, :] = 0.0
+    P[:, :, :, W:W + 3] = 0.0
+    P[:, :, [W, W + 1, W + 2], [W, W + 1, W + 2]] = rng.uniform(0.05, 1.0, (T, 1, 3))
+    return x, P
+
+
+def per_model_update(path: str, xp, Pp, cb, z, Rd4, rows, mask=None):
+    """``update`` with each model's R as diagonals ``Rd4 (K, M, 9)``: the reference (full R), the compiled kernel or
+    the compact numpy path."""
+    from immmot.filter import compact, cycle
+
+    R4 = np.zeros(Rd4.shape + (MEAS_DIM,))
+    R4[..., np.arange(MEAS_DIM), np.arange(MEAS_DIM)] = Rd4
+    if path == "reference":
+        return imm.update(xp, Pp, cb, z, R4, rows, -np.inf, mask)
+    x, cov, mu, ll = cycle.update_compact(xp.copy(), compact.pack_cov(Pp, cb), cb, z, Rd4, rows, -np.inf, mask,
+                                          use_numba=path == "kernel")
+    return x, compact.unpack_cov(cov), mu, ll
+
+
+PATHS = ["reference", "kernel", "compact-numpy"]
+
+
+@pytest.mark.parametrize("path", PATHS)
+@pytest.mark.parametrize("model", MODEL_NAMES)
+def test_one_model_update_with_its_own_R_is_a_plain_kalman_update(path: str, model: str) -> None:
+    """A one-model IMM whose slot has its own R (the other slots' R are different and must not matter): the
+    posterior and likelihood are those of a plain Kalman update with that R."""
+    rng = np.random.default_rng(MODEL_INDEX[model])
+    T, s = 6, MODEL_INDEX[model]
+    xp, Pp = shared_size_states(rng, T)
+    cb = np.zeros((T, 4))
+    cb[:, s] = 1.0
+    mask = cb > 0
+    Rd4 = np.stack([per_model_noise(k)[1].std() ** 2 for k in range(4)])[None].repeat(T, 0)
+    Rd4[:, s, [0, 1, 8]] *= rng.uniform(0.1, 10.0, (T, 3))  # its own
+    z = xp[:, s][:, MEAS_IDX] + rng.normal(0, 0.4, (T, MEAS_DIM))
+    rows = np.arange(T)
+    x, P, mu, ll = per_model_update(path, xp, Pp, cb, z, Rd4, rows, mask)
+    for t in range(T):
+        xk, Pk, llk = kalman(xp[t, s], Pp[t, s], z[t], np.diag(Rd4[t, s]))
+        xk[THETA] = wrap_angle(xk[THETA])
+        close(x[t, s], xk)
+        close(P[t, s], Pk)
+        close(ll[t, s], llk)
+    np.testing.assert_array_equal(mu, cb)
+
+
+@pytest.mark.parametrize("path", PATHS)
+def test_two_models_with_different_R_update_each_with_its_own(path: str) -> None:
+    """CV and CTRA live with different R (core components; sizes the same): each model's posterior is the plain
+    Kalman posterior with its own R, each likelihood uses its own S, and mu_j ∝ c_bar_j L_j."""
+    rng = np.random.default_rng(21)
+    T = 8
+    slots = [MODEL_INDEX["CV"], MODEL_INDEX["CTRA"]]
+    xp, Pp = shared_size_states(rng, T)
+    cb = np.zeros((T, 4))
+    cb[:, slots] = rng.dirichlet([2.0, 2.0], T)
+    mask = cb > 0
+    Rd4 = np.stack([per_model_noise(k)[1].std() ** 2 for k in range(4)])[None].repeat(T, 0)
+    Rd4[:, slots[1], [0, 1, 2, 6, 7, 8]] = Rd4[:, slots[0], [0, 1, 2, 6, 7, 8]] * 30.0
+    z = xp[:, slots[0]][:, MEAS_IDX] + rng.normal(0, 0.5, (T, MEAS_DIM))
+    z[:, MEAS_THETA] = xp[:, slots[0], THETA] + rng.normal(0, 0.05, T)  # no heading flips
+    rows = np.arange(T)
+    x, P, mu, ll = per_model_update(path, xp, Pp, cb, z, Rd4, rows, mask)
+    for t in range(T):
+        lls = []
+        for s in slots:
+            xk, Pk, llk = kalman(xp[t, s], Pp[t, s], z[t], np.diag(Rd4[t, s]))
+            xk[THETA] = wrap_angle(xk[THETA])
+            close(x[t, s], xk)
+            close(P[t, s], Pk)
+            close(ll[t, s], llk)
+            lls.append(llk)
+        w = cb[t, slots] * np.exp(np.array(lls) - max(lls))
+        close(mu[t, slots], w / w.sum())
+    # with one R for both (CV's) the likelihoods and probabilities differ: the own R is what is used
+    same = Rd4.copy()
+    same[:, slots[1]] = same[:, slots[0]]
+    _, _, mu1, ll1 = per_model_update(path, xp, Pp, cb, z, same, rows, mask)
+    assert np.all(np.abs(ll1[:, slots[1]] - ll[:, slots[1]]) > 1e-3)
+    np.testing.assert_allclose(ll1[:, slots[0]], ll[:, slots[0]], rtol=1e-12)
 
 
 @pytest.mark.parametrize("model", MODEL_NAMES)

@@ -336,10 +336,10 @@ def test_tracker_reports_agree(monkeypatch: pytest.MonkeyPatch) -> None:
         return xp, compact.CompactCov(out.core[:T], out.size[:T]), c_bar
 
     def plain_update(xp, Cp, c_bar, z, R, rows, floor, mask, *, inplace):
-        if R.ndim == 2:  # the tracker passes R's diagonals
-            Rf = np.zeros((len(R), MEAS_DIM, MEAS_DIM))
-            Rf[:, np.arange(MEAS_DIM), np.arange(MEAS_DIM)] = R
-            R = Rf
+        assert R.shape == (len(rows), 4, MEAS_DIM)  # the tracker passes each model's R as its diagonal
+        Rf = np.zeros(R.shape + (MEAS_DIM,))
+        Rf[..., np.arange(MEAS_DIM), np.arange(MEAS_DIM)] = R
+        R = Rf
         x, P, mu, ll = imm.update(xp, compact.unpack_cov(Cp), c_bar, z, R, rows, floor, mask)
         packed = compact.pack_cov(P, c_bar)
         xp[...], Cp.core[...], Cp.size[...] = x, packed.core, packed.size
@@ -438,3 +438,158 @@ def test_unmeasured_velocity_is_the_limit_of_a_huge_variance(use: bool) -> None:
     # the measured-velocity update moves the velocity towards z's 0; the unmeasured one does not see it
     moved = cycle.update_step(xp, Pp, cb, z, R, rows, s["floor"], s["mask"], use_numba=use)[0]
     assert not np.allclose(moved[rows][..., 6:8], got[0][rows][..., 6:8])
+
+
+# ----------------------------------------------------------------------------- per-model noise
+
+SIZE_Q = mo.NOISE_INDEX["q_size"]
+SIZE_Z = np.array([3, 4, 5])  # w, l, h in the measurement
+
+
+def _per_model_q(q: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``q (T, NQ)`` made per model: every parameter but q_size scaled per (track, model) by 0.2 .. 5."""
+    q4 = np.repeat(q[:, None], 4, axis=1) * rng.uniform(0.2, 5.0, (len(q), 4, mo.NQ))
+    q4[:, :, SIZE_Q] = q[:, None, SIZE_Q]  # shared: the sizes are one filter per track
+    return q4
+
+
+def _per_model_R(Rd: np.ndarray, rng: np.random.Generator, velocity: bool = True) -> np.ndarray:
+    """Diagonals ``Rd (K, 9)`` made per model ``(K, 4, 9)``: core variances scaled per model by 0.05 .. 20, the size
+    variances shared; ``velocity=False``: vx, vy unmeasured (+inf) in every model."""
+    R4 = np.repeat(Rd[:, None], 4, axis=1) * rng.uniform(0.05, 20.0, (len(Rd), 4, MEAS_DIM))
+    R4[:, :, SIZE_Z] = Rd[:, None, SIZE_Z]
+    if not velocity:
+        R4[:, :, [6, 7]] = np.inf
+    return R4
+
+
+def _full(Rd: np.ndarray) -> np.ndarray:
+    """Diagonal matrices from diagonals (..., 9)."""
+    R = np.zeros(Rd.shape + (MEAS_DIM,))
+    R[..., np.arange(MEAS_DIM), np.arange(MEAS_DIM)] = Rd
+    return R
+
+
+@pytest.mark.parametrize("shared", [True, False])
+def test_predict_with_per_model_noise_matches_the_reference(shared: bool) -> None:
+    """Each model's own process noise row: the kernel (shared sizes) and the reference (any state) equal
+    mix -> predict with the per-model q, which differs from the prediction with one q per track."""
+    s = _states(90, seed=31, shared_sizes=shared)
+    T = len(s["x"])
+    q4 = _per_model_q(s["q"], s["rng"])
+    dt = np.full(T, 0.5)
+    dt[::6] = 1.3
+    x0, P0, cb = imm.mix(s["x"], s["P"], s["mu"], s["PI"], s["mask"])
+    xr, Pr = imm.predict(x0, P0, dt, q4)
+    for use in (True, False):
+        got = cycle.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], dt, q4, use_numba=use)
+        _live_slots_close(got, (xr, Pr, cb), cb)
+    one = cycle.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], dt, s["q"], use_numba=True)
+    live = cb > 0
+    assert not np.allclose(one[1][live], got[1][live])  # the per-model rows were used
+    if shared:
+        packed = compact.pack_cov(s["P"], s["mu"])
+        for use in (True, False):
+            xp, cp, c = cycle.predict_compact(s["x"], packed, s["mu"], s["PI"], s["mask"], dt, q4, use_numba=use)
+            _live_slots_close((xp, compact.unpack_cov(cp), c), (xr, Pr, cb), cb)
+            if use:  # the kernel keeps the structure exactly (the reference's mixing only to rounding)
+                assert compact.shared_size_structure(xp, compact.unpack_cov(cp), c).all()
+        # a q_size that differs between models breaks the shared size filter: refused by the compact layout,
+        # and the full-layout call takes the reference for those tracks
+        qb = q4.copy()
+        qb[::3, 1, SIZE_Q] *= 2.0
+        with pytest.raises(ValueError, match="q_size"):
+            cycle.predict_compact(s["x"], packed, s["mu"], s["PI"], s["mask"], dt, qb, use_numba=True)
+        xb, Pb = imm.predict(x0, P0, dt, qb)
+        _live_slots_close(cycle.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], dt, qb, use_numba=True),
+                          (xb, Pb, cb), cb)
+
+
+@pytest.mark.parametrize("velocity", [True, False])
+def test_update_with_per_model_R_matches_the_reference(velocity: bool) -> None:
+    """Each model's core update and likelihood with its own R (several models live, random states), with and
+    without a measured velocity: the kernel, the compact numpy path and :func:`imm.update` agree, and differ
+    from the update with one R per row."""
+    xp, Pp, cb, z, R, rows, floor, mask = _update_inputs(37)
+    rng = np.random.default_rng(37)
+    Rd4 = _per_model_R(np.diagonal(R, axis1=1, axis2=2), rng, velocity)
+    R4 = _full(Rd4)
+    live = (cb > 0) & mask
+    assert (live[rows].sum(axis=1) >= 3).sum() > 10  # many rows with several live models
+    ref = imm.update(xp, Pp, cb, z, R4, rows, floor, mask)
+    for use in (True, False):
+        got = cycle.update_step(xp, Pp, cb, z, R4, rows, floor, mask, use_numba=use)
+        close(got[0][live], ref[0][live])
+        close(got[1][live], ref[1][live])
+        close(got[2], ref[2])
+        close(got[3], ref[3])
+        for Rarg in (Rd4, R4):  # diagonals or matrices
+            x, cu, mu, ll = cycle.update_compact(xp.copy(), compact.pack_cov(Pp, cb), cb, z, Rarg, rows, floor, mask,
+                                                 use_numba=use)
+            close(x[live], ref[0][live])
+            close(compact.unpack_cov(cu)[live], ref[1][live])
+            close(mu, ref[2])
+            close(ll, ref[3])
+            assert compact.shared_size_structure(x, compact.unpack_cov(cu), mu).all()
+    if not velocity:  # 7 measured dimensions in each model's likelihood: the limit of a huge R_vv
+        big = Rd4.copy()
+        big[:, :, [6, 7]] = 1e10
+        gb = imm.update(xp, Pp, cb, z, _full(big), rows, floor, mask)
+        fin = np.isfinite(ref[3])
+        np.testing.assert_allclose(gb[3][fin] - ref[3][fin], -(np.log(1e10) + np.log(2 * np.pi)), atol=1e-6)
+    one = imm.update(xp, Pp, cb, z, R4[:, 0], rows, floor, mask)  # model 0's R for every model
+    assert not np.allclose(one[3][np.isfinite(one[3])], ref[3][np.isfinite(ref[3])])
+    # size variances that differ between models: refused by the compact layout, the reference elsewhere
+    Rb = Rd4.copy()
+    Rb[::2, 2, 4] *= 3.0
+    with pytest.raises(ValueError, match="size variances"):
+        cycle.update_compact(xp.copy(), compact.pack_cov(Pp, cb), cb, z, Rb, rows, floor, mask, use_numba=True)
+    gb, rb = (cycle.update_step(xp, Pp, cb, z, _full(Rb), rows, floor, mask, use_numba=True),
+              imm.update(xp, Pp, cb, z, _full(Rb), rows, floor, mask))
+    close(gb[2], rb[2])
+    close(gb[0][live], rb[0][live])
+
+
+def test_old_per_track_shapes_are_every_model_the_same() -> None:
+    """``q (T, NQ)``, ``R (K, 9)`` / ``(K, 9, 9)``, ``P0 (B, 14)`` mean the same row for every model."""
+    s = _states(40, seed=41, shared_sizes=True)
+    T = len(s["x"])
+    q4 = np.repeat(s["q"][:, None], 4, axis=1)
+    a = cycle.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], np.full(T, 0.5), s["q"], use_numba=True)
+    b = cycle.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], np.full(T, 0.5), q4, use_numba=True)
+    for g, r in zip(a, b):
+        np.testing.assert_array_equal(g, r)
+    xp, Pp, cb, z, R, rows, floor, mask = _update_inputs(42)
+    R4 = np.repeat(R[:, None], 4, axis=1)
+    for use in (True, False):
+        for g, r in zip(cycle.update_step(xp, Pp, cb, z, R, rows, floor, mask, use_numba=use),
+                        cycle.update_step(xp, Pp, cb, z, R4, rows, floor, mask, use_numba=use)):
+            np.testing.assert_array_equal(g, r)
+    P0 = s["rng"].uniform(0.1, 3.0, (5, STATE_DIM))
+    zb = z[:5]
+    for g, r in zip(imm.init_state(zb, P0, s["mu"][:5]), imm.init_state(zb, np.repeat(P0[:, None], 4, 1), s["mu"][:5])):
+        np.testing.assert_array_equal(g, r)
+    with pytest.raises(ValueError, match="expected q"):
+        cycle.predict_step(s["x"], s["P"], s["mu"], s["PI"], s["mask"], np.full(T, 0.5), q4[:, :3], use_numba=True)
+    with pytest.raises(ValueError, match="expected R"):
+        cycle.update_compact(xp, compact.pack_cov(Pp, cb), cb, z, R4[:, :2], rows, floor, mask)
+
+
+def test_births_with_per_model_P0() -> None:
+    """Each model slot starts with its own initial variances; the sizes, shared, must agree."""
+    rng = np.random.default_rng(43)
+    B = 6
+    z = rng.normal(0, 3, (B, MEAS_DIM))
+    z[:, 3:6] = np.abs(z[:, 3:6]) + 0.5
+    P0 = rng.uniform(0.1, 3.0, (B, 4, STATE_DIM))
+    P0[:, :, 3:6] = P0[:, :1, 3:6]
+    mu0 = rng.dirichlet(np.ones(4), B)
+    x, P, mu = imm.init_state(z, P0, mu0)
+    for m in range(4):  # the definition: P_m = diag(P0_m)
+        np.testing.assert_array_equal(P[:, m], np.stack([np.diag(d) for d in P0[:, m]]))
+    xc, cc, muc = compact.init_compact(z, P0, mu0)
+    np.testing.assert_array_equal(xc, x)
+    np.testing.assert_array_equal(compact.unpack_cov(cc), P)
+    P0[1, 2, 4] += 1.0
+    with pytest.raises(ValueError, match="size variances"):
+        compact.init_compact(z, P0, mu0)

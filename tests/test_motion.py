@@ -245,6 +245,37 @@ def test_Q_is_the_integrated_white_noise_on_a_straight_line(model: mo.MotionMode
         np.testing.assert_allclose(Q, straight_line_reference_Q(model, x, dt, q), rtol=1e-11, atol=1e-13)
 
 
+def test_each_model_slot_takes_its_own_noise_row() -> None:
+    """``q (T, M, NQ)``: slot m's Q is its model's integrated white noise with row m's parameters (on a straight
+    line, the quadrature reference; turning, the model alone with that row); ``q (T, NQ)`` is every slot's."""
+    rng = np.random.default_rng(13)
+    T = 4
+    rows = [mo.MotionNoise(q_acc=0.3 * f, q_acc_z=0.1 * f, q_jerk=2.0 / f, q_jerk_z=0.2 / f, q_omega=0.05 * f,
+                           q_yaw=0.03 / f, q_size=0.02, std_acc=0.5 * f, std_acc_z=0.2 * f,
+                           std_omega=0.4 / f).as_array() for f in (1.0, 3.0, 0.5, 6.0)]
+    q4 = np.broadcast_to(np.stack(rows), (T, 4, mo.NQ))
+    x = random_states(rng, T, omega=np.zeros(T))
+    Q = mo.process_noise(np.repeat(x[:, None], 4, axis=1), np.full(T, 0.5), q4)
+    for m, model in enumerate(ALL):
+        for t in range(T):
+            np.testing.assert_allclose(Q[t, m], straight_line_reference_Q(model, x[t], 0.5, rows[m]),
+                                       rtol=1e-11, atol=1e-13)
+    x = random_states(rng, T)  # turning
+    dt = rng.uniform(0.1, 2.0, T)
+    x4 = np.repeat(x[:, None], 4, axis=1)
+    Q = mo.process_noise(x4, dt, q4)
+    for m, model in enumerate(ALL):
+        np.testing.assert_allclose(Q[:, m], model.Q(x, dt, rows[m]), rtol=1e-12, atol=1e-14)
+    Pv = rng.normal(size=(T, 4, STATE_DIM, STATE_DIM)).transpose(0, 1, 3, 2)  # not C-contiguous: the other branch
+    before = Pv.copy()
+    mo.add_process_noise(Pv, x4, dt, q4)
+    np.testing.assert_allclose(Pv - before, Q, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(mo.process_noise(x4, dt, q4[:, 1]),
+                                  mo.process_noise(x4, dt, np.repeat(q4[:, 1:2], 4, 1)))
+    with pytest.raises(ValueError, match="expected q"):
+        mo.process_noise(x4, dt, q4[:, :3])
+
+
 @pytest.mark.parametrize("model", ALL, ids=lambda m: m.name)
 def test_Q_symmetric_psd(model: mo.MotionModel) -> None:
     rng = np.random.default_rng(9)

@@ -6,8 +6,9 @@ in a Python loop over the tracks. CV and CA are linear: ``F`` and ``Q`` come fro
 own :func:`immmot.filter.motion.propagate` / :func:`immmot.filter.motion.process_noise` (cached per model,
 class and ``dt``: they do not depend on the state). CTRV and CTRA are EKF-style: before every
 prediction ``F`` is set to the model's Jacobian and ``Q`` to its noise at the mixed prior, and
-``x`` to ``f(x)`` (:class:`_EKFModel`). Same models, same noise, same R, same initialisation
-as the vectorised path; the differences, all negligible away from +-pi:
+``x`` to ``f(x)`` (:class:`_EKFModel`). Same models, same noise (each filter its own model's Q and R,
+from the tracker's per-model tables), same initialisation as the vectorised path; the differences, all
+negligible away from +-pi:
 
 * filterpy mixes headings linearly (the project: wrapped differences): before each prediction the
   models' headings are brought within pi of the most probable model's, and theta is wrapped after
@@ -124,7 +125,7 @@ class PerTrackIMM:
             x0 = np.zeros((1, 1, STATE_DIM))
             d = np.array([dt])
             F = propagate(x0, d, (model,))[1][0, 0]
-            Q = process_noise(x0, d, self._p.q[label][None], (model,))[0, 0]
+            Q = process_noise(x0, d, self._p.q[label, model][None], (model,))[0, 0]
             fq = self._linear[key] = (F, Q)
         return fq
 
@@ -175,14 +176,17 @@ class PerTrackIMM:
 
     def update_compact(self, xp, Cp, c_bar, z, R, rows, log_mu_floor, mask=None, *, inplace=False):
         """Matched tracks: ``imm.update(z)``; unmatched: ``mu = c_bar``; the floor; results into ``xp, Cp``.
-        ``R (K, 9)``: the diagonals of the measurement covariances, as :func:`immmot.filter.cycle.update_compact`
-        takes them."""
+        ``R (K, M, 9)``: the diagonals of each model's measurement covariance (or ``(K, 9)`` one for every
+        model), as :func:`immmot.filter.cycle.update_compact` takes them."""
         T = len(self.banks)
         x = xp if inplace else xp.copy()
         P = unpack_cov(Cp)
         active = (c_bar > 0) if mask is None else (c_bar > 0) & mask
         mu = np.where(active, c_bar, 0.0)
         rows = np.asarray(rows, dtype=np.intp)
+        R = np.asarray(R, dtype=float)
+        if R.ndim == 2:
+            R = np.broadcast_to(R[:, None], (len(rows), M_MODELS, MEAS_DIM))
         ll = np.full((len(rows), M_MODELS), -np.inf)
         for k, r in enumerate(rows):
             bank = self.banks[r]
@@ -191,9 +195,9 @@ class PerTrackIMM:
             if abs(wrap(zk[MEAS_THETA] - ref)) > 0.5 * np.pi:  # heading flip
                 zk[MEAS_THETA] += np.pi
             zk[MEAS_THETA] = ref + wrap(zk[MEAS_THETA] - ref)
-            for f in bank.filters:  # headings within pi of ref too: the innovation filterpy forms is then wrapped
+            for j, f in zip(bank.slots, bank.filters):  # headings within pi of ref: filterpy's innovation is wrapped
                 f.x[THETA] = ref + wrap(f.x[THETA] - ref)
-                f.R = np.diag(R[k])  # R as its diagonals (K, 9), as update_compact takes it
+                f.R = np.diag(R[k, j])  # model j's R, from its diagonal
             if bank.imm is not None:
                 bank.imm.update(zk)
                 mu[r, bank.slots] = bank.imm.mu
@@ -224,9 +228,9 @@ class PerTrackIMM:
             slots = [int(j) for j in np.flatnonzero(p.mask[label])]
             filters = []
             for j in slots:
-                f = self._EKF(j, p.q[label]) if j in _TURNING else self._KF(dim_x=STATE_DIM, dim_z=MEAS_DIM)
+                f = self._EKF(j, p.q[label, j]) if j in _TURNING else self._KF(dim_x=STATE_DIM, dim_z=MEAS_DIM)
                 f.H = _H.copy()
-                f.R = np.diag(p.R_diag[label])
+                f.R = np.diag(p.R_diag[label, j])
                 f.x = bx[b, j].copy()
                 f.P = bP[b, j].copy()
                 filters.append(f)

@@ -2,9 +2,11 @@
 
 The size block (w, l, h) of a track's covariances is decoupled from the other 11 components
 ("core", :data:`CORE`) and shared by its live models, exactly: newborn tracks have it, F is the
-identity on the sizes, Q adds the same ``q_size dt`` to every model, R is diagonal, and the mixture
-of equal sizes with weights summing to 1 is that size. So a track's covariances are kept as M core
-blocks (11 x 11) plus 3 size variances: 487 numbers instead of the 784 of the full layout
+identity on the sizes, Q adds the same ``q_size dt`` to every model, R is diagonal with the same size
+variances in every model, and the mixture of equal sizes with weights summing to 1 is that size (each
+model's own Q, R and newborn variances, :mod:`immmot.filter.motion`, differ only in the core). So a
+track's covariances are kept as M core blocks (11 x 11) plus 3 size variances: 487 numbers instead of
+the 784 of the full layout
 ``P (T, M, 14, 14)``, read and written contiguously (the compiled cycle, :mod:`immmot.filter.kernels`,
 is bound by moving covariances through the caches as much as by arithmetic)::
 
@@ -22,7 +24,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from immmot.filter.imm import M_MODELS, initial_means
+from immmot.filter.imm import M_MODELS, initial_means, per_model_diag
 from immmot.state import H, STATE_DIM, W
 
 SIZE_FIRST, SIZE_LAST = W, H
@@ -95,13 +97,19 @@ def shared_size_structure(x: np.ndarray, P: np.ndarray, mu: np.ndarray) -> np.nd
 
 def init_compact(z: np.ndarray, P0_diag: np.ndarray, mu0: np.ndarray) -> tuple[np.ndarray, CompactCov, np.ndarray]:
     """:func:`immmot.filter.imm.init_state` in the compact layout: ``x (K, M, n)``, :class:`CompactCov`,
-    ``mu (K, M)``."""
+    ``mu (K, M)``. ``P0_diag (K, M, 14)`` each model's initial variances (its core block; the size
+    variances, shared, must be the same in every model: ValueError otherwise) or ``(K, 14)`` the same for
+    every model."""
     x, mu = initial_means(z, mu0)
-    P0_diag = np.asarray(P0_diag, dtype=float)
     K = x.shape[0]
+    P0 = per_model_diag(P0_diag, K)
+    sz = slice(SIZE_FIRST, SIZE_LAST + 1)
+    if P0.strides[1] and not (P0[:, 1:, sz] == P0[:, :1, sz]).all():
+        raise ValueError("init_compact: the initial size variances (P0_diag[..., 3:6]) must be the same in every "
+                         "model (the sizes are one filter per track)")
     core = np.zeros((K, M_MODELS, N_CORE, N_CORE))
-    core.reshape(K, M_MODELS, N_CORE * N_CORE)[:, :, :: N_CORE + 1] = P0_diag[:, None, CORE]
-    return x, CompactCov(core, np.ascontiguousarray(P0_diag[:, SIZE_FIRST:SIZE_LAST + 1])), mu
+    core.reshape(K, M_MODELS, N_CORE * N_CORE)[:, :, :: N_CORE + 1] = P0[:, :, CORE]
+    return x, CompactCov(core, np.ascontiguousarray(P0[:, 0, sz])), mu
 
 
 __all__ = ["CompactCov", "CORE", "N_CORE", "SIZE_FIRST", "SIZE_LAST", "N_SIZE", "empty_compact", "pack_cov",

@@ -20,12 +20,50 @@ import numpy as np
 
 from immmot import backend
 from immmot.filter.compact import (
-    N_CORE, N_SIZE, CompactCov, empty_compact, pack_cov, shared_size_structure, unpack_cov,
+    N_CORE, N_SIZE, SIZE_FIRST, SIZE_LAST, CompactCov, empty_compact, pack_cov, shared_size_structure, unpack_cov,
 )
 from immmot.filter.imm import M_MODELS, MEAS_OFFDIAG, mix, predict, update
 from immmot.filter.kernels import floor_kernel, fused_mean_kernel, predict_kernel, update_kernel
-from immmot.filter.motion import NQ
-from immmot.state import MEAS_DIM, STATE_DIM, THETA
+from immmot.filter.motion import NOISE_INDEX, per_model_noise
+from immmot.state import MEAS_DIM, MEAS_IDX, STATE_DIM, THETA
+
+_Q_SIZE = NOISE_INDEX["q_size"]
+_MEAS_SIZE = np.flatnonzero((MEAS_IDX >= SIZE_FIRST) & (MEAS_IDX <= SIZE_LAST))  # w, l, h in the measurement
+_MSZ = slice(int(_MEAS_SIZE[0]), int(_MEAS_SIZE[-1]) + 1)
+assert np.array_equal(_MEAS_SIZE, np.arange(_MSZ.start, _MSZ.stop))
+
+
+def _same_size_noise(q: np.ndarray, per_track: bool = False) -> np.ndarray | bool:
+    """Whether ``q (T, M, NQ)`` has the same ``q_size`` in every model (the shared size filter); ``per_track``:
+    per track, (T,)."""
+    if q.strides[1] == 0:  # one row broadcast to every model
+        return np.ones(q.shape[0], bool) if per_track else True
+    same = q[:, 1:, _Q_SIZE] == q[:, :1, _Q_SIZE]
+    return same.all(axis=1) if per_track else bool(same.all())
+
+
+def _same_size_meas(Rd: np.ndarray) -> bool:
+    """Whether the diagonals ``Rd (K, M, 9)`` have the same size variances in every model of every row."""
+    return Rd.strides[1] == 0 or bool((Rd[:, 1:, _MSZ] == Rd[:, :1, _MSZ]).all())
+
+
+def _meas_diagonals(R: np.ndarray, K: int) -> np.ndarray | None:
+    """``R`` as per-model diagonals ``(K, M, 9)`` (a view where possible) from ``(K, 9)`` / ``(K, M, 9)``
+    diagonals or ``(K, 9, 9)`` / ``(K, M, 9, 9)`` matrices; None for a matrix with off-diagonal entries.
+    ValueError for any other shape."""
+    m, M = MEAS_DIM, M_MODELS
+    if R.shape == (K, m):
+        return np.broadcast_to(R[:, None], (K, M, m))
+    if R.shape == (K, M, m):
+        return R
+    if R.shape == (K, m, m):
+        R = R[:, None]
+    elif R.shape != (K, M, m, m):
+        raise ValueError(f"expected R ({K}, {M}, {m}) or ({K}, {m}) diagonals, or ({K}, {M}, {m}, {m}) or ({K}, {m}, "
+                         f"{m}) matrices; got {R.shape}")
+    if np.any(R.reshape(K, R.shape[1], m * m)[..., MEAS_OFFDIAG]):
+        return None
+    return np.broadcast_to(np.diagonal(R, axis1=2, axis2=3), (K, M, m))
 
 
 def fused_mean(x: np.ndarray, w: np.ndarray, *, use_numba: bool | None = None) -> np.ndarray:
@@ -82,7 +120,9 @@ def predict_compact(x: np.ndarray, cov: CompactCov, mu: np.ndarray, PI: np.ndarr
     such a slot has ``mu = 0``, takes no part in mixing, fusion or the update, and is re-seeded from the
     live slots by the next mixing). ``src (T,)``: track t's covariances are rows ``src[t]`` of ``cov`` (default: exactly
     the T rows, in order), so a caller can drop rows without copying. ``out``: C-contiguous float64
-    buffers of at least T rows; the result is then their first T rows (a caller can append rows behind)."""
+    buffers of at least T rows; the result is then their first T rows (a caller can append rows behind).
+    ``q (T, M, NQ)``: each model's noise parameters (its Q from its own row; the size noise ``q_size``, shared,
+    must be the same in every row: ValueError otherwise), or ``q (T, NQ)`` the same for every model."""
     x = np.asarray(x)
     T, M, n = x.shape
     _check_cov(cov, "cov")
@@ -100,8 +140,10 @@ def predict_compact(x: np.ndarray, cov: CompactCov, mu: np.ndarray, PI: np.ndarr
         if out.core.shape[0] < T or not all(a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
                                             for a in out):
             raise ValueError(f"out must hold writeable C-contiguous float64 buffers of >= {T} rows")
-    if np.shape(q) != (T, NQ):
-        raise ValueError(f"expected q ({T}, {NQ}), got {np.shape(q)}")
+    q = per_model_noise(q, T, M)
+    if not _same_size_noise(q):
+        raise ValueError("predict_compact: q_size must be the same in every model of a track (the sizes are one "
+                         "filter per track; use predict_step)")
     mask = np.ones((T, M), bool) if mask is None else np.broadcast_to(mask, (T, M))
     dt = np.broadcast_to(np.asarray(dt, np.float64), (T,))
     res = empty_compact(T) if out is None else CompactCov(out.core[:T], out.size[:T])
@@ -128,32 +170,32 @@ def update_compact(xp: np.ndarray, cov: CompactCov, c_bar: np.ndarray, z: np.nda
                    inplace: bool = False, use_numba: bool | None = None,
                    ) -> tuple[np.ndarray, CompactCov, np.ndarray, np.ndarray]:
     """:func:`~immmot.filter.imm.update` in the compact layout (R must be diagonal): ``x (T, M, n)``, the
-    updated :class:`CompactCov`, ``mu (T, M)``, ``loglik (K, M)``. ``R``: ``(K, 9, 9)`` diagonal matrices or
-    ``(K, 9)`` their diagonals. Dead slots (``c_bar = 0`` or masked: ``mu = 0``, ``loglik = -inf``)
-    keep their prediction. ``inplace``: the updated rows are written into ``xp`` and ``cov`` (when
-    C-contiguous writeable float64) instead of into copies."""
+    updated :class:`CompactCov`, ``mu (T, M)``, ``loglik (K, M)``. ``R``: each model's measurement noise,
+    ``(K, M, 9)`` diagonals or ``(K, M, 9, 9)`` diagonal matrices (each model's core update and likelihood
+    with its own R; the size variances, shared, must be the same in every model: ValueError otherwise), or
+    ``(K, 9)`` / ``(K, 9, 9)`` the same for every model. Dead slots (``c_bar = 0`` or masked: ``mu = 0``,
+    ``loglik = -inf``) keep their prediction. ``inplace``: the updated rows are written into ``xp`` and ``cov``
+    (when C-contiguous writeable float64) instead of into copies."""
     T, M, n = xp.shape
     _check_cov(cov, "cov")
     rows = np.asarray(rows, dtype=np.int64)
     K = rows.shape[0]
     R = np.asarray(R, dtype=np.float64)
-    if np.shape(z) != (K, MEAS_DIM) or R.shape not in ((K, MEAS_DIM, MEAS_DIM), (K, MEAS_DIM)):
-        raise ValueError(f"expected z ({K}, {MEAS_DIM}) and R ({K}, {MEAS_DIM}, {MEAS_DIM}) or ({K}, {MEAS_DIM}), got "
-                         f"{np.shape(z)}, {np.shape(R)}")
+    if np.shape(z) != (K, MEAS_DIM):
+        raise ValueError(f"expected z ({K}, {MEAS_DIM}), got {np.shape(z)}")
+    Rd = _meas_diagonals(R, K)
     if K and (rows.min() < 0 or rows.max() >= T or np.bincount(rows).max() > 1):
         raise ValueError("update: rows must be distinct track indices")
-    if R.ndim == 2:
-        Rd = np.ascontiguousarray(R)
-    elif np.count_nonzero(R.reshape(K, MEAS_DIM * MEAS_DIM)[:, MEAS_OFFDIAG]):
+    if Rd is None:
         raise ValueError("update_compact: R must be diagonal (a correlated R couples the sizes; use update_step)")
-    else:
-        Rd = np.ascontiguousarray(np.diagonal(R, axis1=1, axis2=2))
+    if not _same_size_meas(Rd):
+        raise ValueError("update_compact: the size variances of R (w, l, h) must be the same in every model of a "
+                         "row (the sizes are one filter per track; use update_step)")
     own = inplace and all(a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable
                           for a in (xp, cov.core, cov.size))
     if not backend.use_numba(use_numba):
-        if R.ndim == 2:
-            R = np.zeros((K, MEAS_DIM, MEAS_DIM))
-            R[:, np.arange(MEAS_DIM), np.arange(MEAS_DIM)] = Rd
+        R = np.zeros((K, M, MEAS_DIM, MEAS_DIM))
+        R[..., np.arange(MEAS_DIM), np.arange(MEAS_DIM)] = Rd
         x, P, mu, ll = update_step(xp, unpack_cov(cov), c_bar, z, R, rows, log_mu_floor, mask, use_numba=False)
         packed = pack_cov(P, c_bar)
         if own:
@@ -172,7 +214,7 @@ def update_compact(xp: np.ndarray, cov: CompactCov, c_bar: np.ndarray, z: np.nda
     if K:
         w = np.empty((K, M))
         bad_row = update_kernel(x.reshape(-1), res.core.reshape(-1), res.size.reshape(-1), rows,
-                                _flat(mu[rows], np.float64), _flat(z, np.float64), Rd.reshape(-1),
+                                _flat(mu[rows], np.float64), _flat(z, np.float64), _flat(Rd, np.float64),
                                 ll.reshape(-1), w.reshape(-1))
         if bad_row >= 0:
             raise np.linalg.LinAlgError(f"innovation covariance of track row {rows[bad_row]} is not positive definite")
@@ -188,10 +230,10 @@ def predict_step(x: np.ndarray, P: np.ndarray, mu: np.ndarray, PI: np.ndarray, m
     ``xp (T, M, n), Pp (T, M, n, n), c_bar (T, M)``.
 
     With numba, tracks with the shared size structure (:func:`shared_size_structure`, every track
-    of the tracker) run the compiled kernel of :func:`predict_compact` (packed and unpacked around
-    it), the others the numpy reference; without, all take the reference. Dead slots as in
-    :func:`predict_compact` (their covariance: a copy of the most probable slot's). ``src``,
-    ``out``: as there, for the full layout."""
+    of the tracker) and the same ``q_size`` in every model run the compiled kernel of
+    :func:`predict_compact` (packed and unpacked around it), the others the numpy reference; without,
+    all take the reference. Dead slots as in :func:`predict_compact` (their covariance: a copy of the most
+    probable slot's). ``q (T, M, NQ)`` or ``(T, NQ)``, ``src``, ``out``: as there, for the full layout."""
     x = np.asarray(x)
     T, M, n = x.shape
     Pshape = np.shape(P)
@@ -206,24 +248,24 @@ def predict_step(x: np.ndarray, P: np.ndarray, mu: np.ndarray, PI: np.ndarray, m
     if out is not None and (out.shape[0] < T or out.shape[1:] != (M, n, n) or out.dtype != np.float64
                             or not out.flags.c_contiguous or not out.flags.writeable):
         raise ValueError(f"out must be a writeable C-contiguous float64 (>= {T}, {M}, {n}, {n}) array")
-    if np.shape(q) != (T, NQ):
-        raise ValueError(f"expected q ({T}, {NQ}), got {np.shape(q)}")
+    q = per_model_noise(q, T, M)
     mask = np.ones((T, M), bool) if mask is None else np.broadcast_to(mask, (T, M))
     dt = np.broadcast_to(np.asarray(dt, np.float64), (T,))
     Pt = np.asarray(P) if src is None else np.asarray(P)[src]
     Pp = np.empty((T, M, n, n)) if out is None else out[:T]
-    fast = shared_size_structure(x, Pt, mu) if backend.use_numba(use_numba) else np.zeros(T, bool)
+    fast = shared_size_structure(x, Pt, mu) & _same_size_noise(q, per_track=True) if backend.use_numba(use_numba) \
+        else np.zeros(T, bool)
     xp = np.empty((T, M, n))
     c_bar = np.empty((T, M))
     if fast.any():
         f = np.flatnonzero(fast)
         xp[f], cp, c_bar[f] = predict_compact(x[f], pack_cov(Pt[f], np.asarray(mu)[f]), np.asarray(mu)[f],
-                                              np.asarray(PI)[f], mask[f], dt[f], np.asarray(q)[f], use_numba=True)
+                                              np.asarray(PI)[f], mask[f], dt[f], q[f], use_numba=True)
         Pp[f] = unpack_cov(cp)
     if not fast.all():
         g = np.flatnonzero(~fast)
         x0, P0, cb = mix(x[g], Pt[g], np.asarray(mu)[g], np.asarray(PI)[g], mask[g])
-        xg, Pg = predict(x0, P0, dt[g], np.asarray(q)[g])
+        xg, Pg = predict(x0, P0, dt[g], q[g])
         dead_t, dead_j = np.nonzero(~(cb > 0))
         if dead_t.size:  # the convention of the kernel for dead slots
             Pg[dead_t, dead_j] = Pg[dead_t, np.argmax(cb, axis=1)[dead_t]]
@@ -238,16 +280,20 @@ def update_step(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray
     ``mu = 0``, ``loglik = -inf`` in both) keep their prediction instead of being updated (see
     :func:`predict_step`).
 
-    With numba, when R is diagonal and every track has the shared size structure, the compiled
-    kernel of :func:`update_compact` (packed and unpacked around it); otherwise the numpy reference.
-    ``inplace`` writes the results into ``xp`` and ``Pp`` (when writeable); the returned ``x, P`` are then
-    those arrays."""
+    ``R (K, M, 9, 9)`` each model's measurement covariance or ``(K, 9, 9)`` one for every model. With
+    numba, when R is diagonal with the same size variances in every model and every track has the shared
+    size structure, the compiled kernel of :func:`update_compact` (packed and unpacked around it);
+    otherwise the numpy reference. ``inplace`` writes the results into ``xp`` and ``Pp`` (when writeable);
+    the returned ``x, P`` are then those arrays."""
     xp_a, Pp_a = np.asarray(xp), np.asarray(Pp)
     R_a = np.asarray(R, dtype=float)
     rows_a = np.asarray(rows, dtype=np.intp)
     K = rows_a.shape[0]
-    diag = R_a.shape == (K, MEAS_DIM, MEAS_DIM) and not np.count_nonzero(
-        R_a.reshape(K, MEAS_DIM * MEAS_DIM)[:, MEAS_OFFDIAG])
+    if R_a.shape not in ((K, MEAS_DIM, MEAS_DIM), (K, M_MODELS, MEAS_DIM, MEAS_DIM)):
+        raise ValueError(f"expected R ({K}, {M_MODELS}, {MEAS_DIM}, {MEAS_DIM}) or ({K}, {MEAS_DIM}, {MEAS_DIM}), "
+                         f"got {R_a.shape}")
+    Rd = _meas_diagonals(R_a, K)
+    diag = Rd is not None and _same_size_meas(Rd)
     if backend.use_numba(use_numba) and diag and shared_size_structure(xp_a, Pp_a, c_bar).all():
         x, cov, mu, ll = update_compact(np.array(xp_a, dtype=np.float64, order="C"), pack_cov(Pp_a, c_bar), c_bar, z,
                                         R_a, rows_a, log_mu_floor, mask, inplace=True, use_numba=True)

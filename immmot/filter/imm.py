@@ -16,9 +16,9 @@ checks them against these functions), or these functions themselves without numb
 One cycle (Blom & Bar-Shalom)::
 
     x0, P0, c_bar = mix(x, P, mu, PI)          # c_bar_j = sum_i PI_ij mu_i
-    xp, Pp        = predict(x0, P0, dt, q)      # each model its own f, F, Q
+    xp, Pp        = predict(x0, P0, dt, q)      # each model its own f, F, Q (q (T, M, NQ): its own noise)
     xf, Pf        = fuse(xp, Pp, c_bar)         # fused prediction for association
-    x, P, mu, ll  = update(xp, Pp, c_bar, z, R, rows, log_mu_floor)
+    x, P, mu, ll  = update(xp, Pp, c_bar, z, R, rows, log_mu_floor)   # R (K, M, 9, 9): each model its own
 
 Fusing the prediction with ``c_bar`` (the predicted model probabilities) is the textbook
 choice; the paper's algorithm 1 and filterpy's ``x_prior`` use ``mu_{t-1}`` instead, which
@@ -258,8 +258,9 @@ def mix(x: np.ndarray, P: np.ndarray, mu: np.ndarray, PI: np.ndarray, mask: np.n
 def predict(x0: np.ndarray, P0: np.ndarray, dt: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Each model predicts its own slot: ``xp = f_m(x0)``, ``Pp = F_m P0 F_m^T + Q_m``.
 
-    ``dt (T,)`` seconds since each track's last step, ``q (T, NQ)`` noise parameters per track
-    (Q is evaluated at the mixed prior ``x0``).
+    ``dt (T,)`` seconds since each track's last step, ``q (T, M, NQ)`` noise parameters per track and
+    model (each model's Q from its own row), or ``q (T, NQ)`` one row for every model of a track (Q is
+    evaluated at the mixed prior ``x0``).
     """
     if x0.shape[1] != M_MODELS:
         raise ValueError(f"expected {M_MODELS} model slots, got {x0.shape[1]}")
@@ -293,13 +294,14 @@ def update(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: 
            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per-model Kalman/EKF update of the matched rows, then model probabilities.
 
-    ``z (K, 9)`` measurements of tracks ``rows (K,)`` (distinct), ``R (K, 9, 9)``.
-    Per model: ``y = z - x[MEAS_IDX]`` (theta wrapped, after heading alignment against the
+    ``z (K, 9)`` measurements of tracks ``rows (K,)`` (distinct), ``R (K, M, 9, 9)`` each model's
+    measurement covariance, or ``R (K, 9, 9)`` one for every model of a row.
+    Per model j: ``y = z - x[MEAS_IDX]`` (theta wrapped, after heading alignment against the
     predicted heading of the most probable model, so every model sees the same z),
-    ``S = P[MEAS][:, MEAS] + R = L L^T`` (Cholesky), ``K = P H^T S^-1``, ``x += K y``,
-    Joseph form ``P = (I - K H) P (I - K H)^T + K R K^T``, evaluated with H a selection as
-    ``A = P - K (H P)``, ``P = A - (A H^T - K R) K^T``;
-    ``log L = -1/2 (|L^-1 y|^2 + 2 sum log diag L + 9 log 2 pi)``.
+    ``S = P[MEAS][:, MEAS] + R_j = L L^T`` (Cholesky), ``K = P H^T S^-1``, ``x += K y``,
+    Joseph form ``P = (I - K H) P (I - K H)^T + K R_j K^T``, evaluated with H a selection as
+    ``A = P - K (H P)``, ``P = A - (A H^T - K R_j) K^T``;
+    ``log L = -1/2 (|L^-1 y|^2 + 2 sum log diag L + m log 2 pi)`` (m measured components).
     ``mu_j ∝ c_bar_j L_j`` by log-sum-exp, floored at ``exp(log_mu_floor)`` (scalar or (T,)).
     A component whose variance in R is +inf is not measured (an unmeasured velocity): the exact
     limit, its rows drop out of H (and its term out of the likelihood).
@@ -313,8 +315,11 @@ def update(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: 
     z = np.asarray(z, dtype=float)
     R = np.asarray(R, dtype=float)
     K = rows.shape[0]
-    if z.shape != (K, MEAS_DIM) or R.shape != (K, MEAS_DIM, MEAS_DIM):
-        raise ValueError(f"expected z ({K}, {MEAS_DIM}) and R ({K}, {MEAS_DIM}, {MEAS_DIM}), got {z.shape}, {R.shape}")
+    if R.shape == (K, MEAS_DIM, MEAS_DIM):
+        R = np.broadcast_to(R[:, None], (K, M, MEAS_DIM, MEAS_DIM))
+    if z.shape != (K, MEAS_DIM) or R.shape != (K, M, MEAS_DIM, MEAS_DIM):
+        raise ValueError(f"expected z ({K}, {MEAS_DIM}) and R ({K}, {M}, {MEAS_DIM}, {MEAS_DIM}) or "
+                         f"({K}, {MEAS_DIM}, {MEAS_DIM}), got {z.shape}, {R.shape}")
     active = c_bar > 0 if mask is None else (c_bar > 0) & mask
     floor = np.exp(np.asarray(log_mu_floor, dtype=float))
     mu = np.where(active, c_bar, 0.0)
@@ -325,13 +330,13 @@ def update(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: 
     act = wc > 0
     # components with R = +inf are not measured (an unmeasured velocity): the exact limit is H without
     # their rows, done here with y = 0, their rows and columns of H P H^T and P H^T zeroed and S_aa = 1
-    unmeasured = ~np.isfinite(np.diagonal(R, axis1=1, axis2=2))  # (K, 9)
+    unmeasured = ~np.isfinite(np.diagonal(R, axis1=2, axis2=3))  # (K, M, 9)
     if unmeasured.any():
-        kk, aa = np.nonzero(unmeasured)
-        R = R.copy()
-        R[kk, aa, :] = 0.0
-        R[kk, :, aa] = 0.0
-        R[kk, aa, aa] = 1.0
+        kk, mm, aa = np.nonzero(unmeasured)
+        R = np.array(R)
+        R[kk, mm, aa, :] = 0.0
+        R[kk, mm, :, aa] = 0.0
+        R[kk, mm, aa, aa] = 1.0
     # heading flips are decided against the predicted heading of the most probable model
     z = z.copy()
     z[:, MEAS_THETA], _ = align_heading(z[:, MEAS_THETA], _heaviest(xs[..., THETA], wc))
@@ -341,29 +346,29 @@ def update(xp: np.ndarray, Pp: np.ndarray, c_bar: np.ndarray, z: np.ndarray, R: 
     PHt = _meas_cols(Ps)  # P H^T, (K, M, n, 9)
     S = _meas_cols(HP)  # H P H^T
     if unmeasured.any():
-        um = unmeasured[:, None, :]  # (K, 1, 9)
+        um = unmeasured  # (K, M, 9)
         y = np.where(um, 0.0, y)
         HP = np.where(um[..., None], 0.0, HP)
         PHt = np.where(um[:, :, None, :], 0.0, PHt)
         S = np.where(um[..., None] | um[:, :, None, :], 0.0, S)
-    S += R[:, None]
+    S += R
     Li, d = _tri_inv(np.linalg.cholesky(S))  # L^-1, 1 / diag(L)
     Sinv = np.ascontiguousarray(np.swapaxes(Li, -1, -2)) @ Li  # S^-1 = L^-T L^-1
     Kg = PHt @ Sinv  # K = P H^T S^-1, (K, M, n, 9)
     Kt = np.ascontiguousarray(np.swapaxes(Kg, -1, -2))  # K^T
     wy = (Li @ y[..., None])[..., 0]  # whitened innovation L^-1 y
     logdet = -2.0 * np.sum(np.log(d), axis=-1)  # log det S = 2 sum log L_ii
-    n_meas = (MEAS_DIM - np.count_nonzero(unmeasured, axis=1))[:, None]  # (K, 1)
+    n_meas = MEAS_DIM - np.count_nonzero(unmeasured, axis=2)  # (K, M)
     ll = -0.5 * (np.sum(wy * wy, axis=-1) + logdet + n_meas * _LOG_2PI)
     xu = xs + (Kg @ y[..., None])[..., 0]
     xu[..., THETA] = wrap(xu[..., THETA])
     A = Kg @ HP
     np.subtract(Ps, A, out=A)  # A = (I - K H) P
     B = _meas_cols(A)
-    if np.count_nonzero(R.reshape(K, -1)[:, MEAS_OFFDIAG]) == 0:  # diagonal R (the usual case): K R scales columns
-        B -= Kg * np.diagonal(R, axis1=1, axis2=2)[:, None, None, :]
+    if not np.any(R.reshape(K, M, -1)[..., MEAS_OFFDIAG]):  # diagonal R (the usual case): K R scales columns
+        B -= Kg * np.diagonal(R, axis1=2, axis2=3)[:, :, None, :]
     else:
-        B -= (Kg.reshape(K, M * n, MEAS_DIM) @ R).reshape(K, M, n, MEAS_DIM)  # A H^T - K R
+        B -= Kg @ R  # A H^T - K R
     A -= B @ Kt  # (I - K H) P (I - K H)^T + K R K^T
     Pu = _sym(A)
     if every:
@@ -399,15 +404,25 @@ def initial_means(z: np.ndarray, mu0: np.ndarray) -> tuple[np.ndarray, np.ndarra
 def init_state(z: np.ndarray, P0_diag: np.ndarray, mu0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """New tracks from measurements: every model starts at ``x[MEAS_IDX] = z`` (others 0), ``P = diag``.
 
-    ``z (K, 9)``, ``P0_diag (K, 14)`` (see :func:`immmot.filter.motion.initial_covariance_diag`),
-    ``mu0 (K, M)`` initial probabilities (zeros for masked models). Returns ``x (K, M, n),
-    P (K, M, n, n), mu (K, M)`` with ``mu`` renormalised.
+    ``z (K, 9)``, ``P0_diag (K, M, 14)`` each model's initial variances or ``(K, 14)`` the same for every
+    model (see :func:`immmot.filter.motion.initial_covariance_diag`), ``mu0 (K, M)`` initial probabilities
+    (zeros for masked models). Returns ``x (K, M, n), P (K, M, n, n), mu (K, M)`` with ``mu`` renormalised.
     """
     x, mu = initial_means(z, mu0)
     K = x.shape[0]
     P = np.zeros((K, M_MODELS, STATE_DIM, STATE_DIM))
-    P.reshape(K, M_MODELS, STATE_DIM * STATE_DIM)[:, :, :: STATE_DIM + 1] = np.asarray(P0_diag, dtype=float)[:, None]
+    P.reshape(K, M_MODELS, STATE_DIM * STATE_DIM)[:, :, :: STATE_DIM + 1] = per_model_diag(P0_diag, K)
     return x, P, mu
+
+
+def per_model_diag(P0_diag: np.ndarray, K: int) -> np.ndarray:
+    """Initial variances ``(K, M, 14)`` from ``(K, M, 14)`` or ``(K, 14)`` (the same for every model: a view)."""
+    P0_diag = np.asarray(P0_diag, dtype=float)
+    if P0_diag.shape == (K, STATE_DIM):
+        return np.broadcast_to(P0_diag[:, None], (K, M_MODELS, STATE_DIM))
+    if P0_diag.shape != (K, M_MODELS, STATE_DIM):
+        raise ValueError(f"expected P0_diag ({K}, {M_MODELS}, {STATE_DIM}) or ({K}, {STATE_DIM}), got {P0_diag.shape}")
+    return P0_diag
 
 
 def _sym(A: np.ndarray) -> np.ndarray:

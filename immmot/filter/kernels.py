@@ -13,8 +13,9 @@ passes over (T, M, 14, 14) stacks, and with structure the numpy code cannot use 
 * F is sparse: kept as CSR (13 / 22 / 37 / 40 non-zeros for CV / CA / CTRV / CTRA instead of 196),
   so F P F^T costs 2 nnz(F) 11 multiply-adds instead of 2 x 14^3, and f(x) = Phi x too;
 * H is a selection (H P is a row pick, S a sub-block); with R diagonal (the tracker's R always is)
-  the update splits into a 6-D core update (x, y, z, vx, vy, theta) and three scalar updates of the
-  shared sizes, computed once per track;
+  the update splits into a 6-D core update (x, y, z, vx, vy, theta) per model, with that model's own
+  R, and three scalar updates of the shared sizes, computed once per track (their R, like their
+  process noise ``q_size``, is the same in every model);
 * dead slots (c_bar = 0: the masked models of single-model classes, a quarter of the tracks with the
   default config) get their mean only (see :func:`immmot.filter.cycle.predict_compact`) and no update.
 
@@ -187,7 +188,8 @@ def _k_wrap(a):  # pragma: no cover - compiled
 
 def _k_predict(x, C, S, src, mu, PI, mask, dt, q, ti, tf, series, tc, xp, Co, So, c_bar):  # pragma: no cover
     """mix + predict of every track, compact layout, all arrays flattened (row-major): ``x, xp (T M n)``,
-    ``mu, mask, c_bar (T M)``, ``PI (T M M)``, ``dt (T)``, ``q (T NQ)``; track t's covariances are rows
+    ``mu, mask, c_bar (T M)``, ``PI (T M M)``, ``dt (T)``, ``q (T M NQ)`` (each model's Q from its own row;
+    ``q_size`` the same in every row); track t's covariances are rows
     ``src[t]`` of ``C (N M 11 11)`` and ``S (N 3)``, its predicted ones rows t of ``Co``, ``So``.
 
     The weights of a live model's mixture sum to 1 and its members share the sizes, so the mixed
@@ -381,7 +383,7 @@ def _k_predict(x, C, S, src, mu, PI, mask, dt, q, ti, tf, series, tc, xp, Co, So
             for e in range(q_off[j], q_off[j + 1]):
                 cf = q_cflat[e]
                 if cf >= 0:
-                    Co[bq + cf] += q[t * nq + q_par[e]] * q_coeff[e] * dtp[q_pow[e]]
+                    Co[bq + cf] += q[(bm + j) * nq + q_par[e]] * q_coeff[e] * dtp[q_pow[e]]
             if turning:
                 # impulse response g(u) = sum_k C_k u^k on [p_xy, v_xy, a_xy, theta, omega], Cw (4, 8)
                 ax = x0[bj + AX] * acc
@@ -400,7 +402,7 @@ def _k_predict(x, C, S, src, mu, PI, mask, dt, q, ti, tf, series, tc, xp, Co, So
                 Cw[17] = 0.5 * jvy
                 Cw[24] = -ay * (-1.0 / 6.0)
                 Cw[25] = ax * (-1.0 / 6.0)
-                qo = q[t * nq + _Q_OMEGA]
+                qo = q[(bm + j) * nq + _Q_OMEGA]
                 for k in range(7):  # Hm_kl = q_omega dt^(k+l+1) / (k+l+1) depends on k + l only
                     hm[k] = dtp[k + 1] * (qo / (k + 1))
                 for k in range(4):  # HC = Hm Cw
@@ -417,13 +419,14 @@ def _k_predict(x, C, S, src, mu, PI, mask, dt, q, ti, tf, series, tc, xp, Co, So
                         Co[bq + qw_core[a] * nc + qw_core[b]] += s
                         if a != b:
                             Co[bq + qw_core[b] * nc + qw_core[a]] += s
-        # ---- shared size variances: S + the size entries of the noise template (the same in every model)
+        # ---- shared size variances: S + the size entries of the noise template (the same in every model, and
+        # so is q_size: the row of the most probable one is taken)
         for k in range(ns):
             So[t * ns + k] = S[src[t] * ns + k]
         for e in range(q_off[top], q_off[top + 1]):
             cf = q_cflat[e]
             if cf < 0:
-                So[t * ns - 1 - cf] += q[t * nq + q_par[e]] * q_coeff[e] * dtp[q_pow[e]]
+                So[t * ns - 1 - cf] += q[(bm + top) * nq + q_par[e]] * q_coeff[e] * dtp[q_pow[e]]
         for j in range(M):  # dead slots: a finite copy (nothing reads it: mu = 0, see cycle.predict_compact)
             if not c_bar[bm + j] > 0:
                 for a in range(cc):
@@ -433,12 +436,14 @@ def _k_predict(x, C, S, src, mu, PI, mask, dt, q, ti, tf, series, tc, xp, Co, So
 def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - compiled
     """Update of rows ``rows`` of ``x (T M n)`` and the compact covariances ``C (T M 11 11)``, ``S (T 3)``
     in place, every live model; fills ``ll, w_post (K M)``. All arrays flattened (row-major):
-    ``wc (K M)``, ``z (K 9)``, ``Rd (K 9)`` the diagonal of R.
+    ``wc (K M)``, ``z (K 9)``, ``Rd (K M 9)`` the diagonal of each model's R (the size variances the same in
+    every model).
 
     R diagonal and the sizes decoupled: the update is a 6-D update of the core (x, y, z, vx, vy,
     theta: ``mc`` in core numbering, ``mz`` in the measurement) per live model and three scalar
-    updates of the shared sizes, once per track; ``log L = log L_core + log L_size``, exactly the
-    9-D likelihood of :func:`immmot.filter.imm.update` (S is block diagonal). A component with ``Rd = +inf`` is not
+    updates of the shared sizes, once per track (with the size variances of the first live model's R: they
+    are the same in every model); ``log L = log L_core + log L_size``, exactly the 9-D likelihood of
+    :func:`immmot.filter.imm.update` (S is block diagonal). A component with ``Rd = +inf`` is not
     measured: it drops out (the exact limit; an unmeasured velocity). K is kept transposed
     (``Kt = S^-1 H P``). Returns -1, or the index k of the first row whose S is not positive definite."""
     (q_cflat, qw_core, mc, mz) = tc
@@ -480,20 +485,12 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
         th = zz[mz[mt]]
         if abs(_k_wrap(th - x[(r * M + best) * n + THETA])) > 0.5 * math.pi:
             zz[mz[mt]] = _k_wrap(th + math.pi)
-        na = 0  # the measured core components of this row (Rd finite), theta's place among them
-        mta = -1
-        for a in range(nm):
-            if Rd[k * nz + mz[a]] < math.inf:
-                if a == mt:
-                    mta = na
-                act[na] = a
-                na += 1
         # ---- the shared sizes: scalar Kalman updates (Joseph form), their share of the log-likelihood
         lls = 0.0
         if first >= 0:
             for s in range(ns):
                 xs[s] = x[(r * M + first) * n + _SZ0 + s]
-                rv = Rd[k * nz + _SZ0 + s]
+                rv = Rd[(bw + first) * nz + _SZ0 + s]
                 if not rv < math.inf:
                     continue  # not measured
                 p = S[r * ns + s]
@@ -508,6 +505,15 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
                 continue  # a dead slot (masked model) keeps its prediction
             bx = (r * M + m) * n
             bc = (r * M + m) * cc
+            br = (bw + m) * nz  # model m's R
+            na = 0  # the measured core components of this model (Rd finite), theta's place among them
+            mta = -1
+            for a in range(nm):
+                if Rd[br + mz[a]] < math.inf:
+                    if a == mt:
+                        mta = na
+                    act[na] = a
+                    na += 1
             for u in range(na):
                 a = act[u]
                 y[u] = zz[mz[a]] - x[bx + core[mc[a]]]
@@ -519,7 +525,7 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
             for u in range(na):
                 for v in range(na):
                     Sm[u * nm + v] = HP[u * nc + mc[act[v]]]
-                Sm[u * nm + u] += Rd[k * nz + mz[act[u]]]
+                Sm[u * nm + u] += Rd[br + mz[act[u]]]
             # Cholesky S = L L^T, L^-1 by forward substitution
             for a in range(na):
                 for b in range(a + 1):
@@ -582,7 +588,7 @@ def _k_update(x, C, S, rows, wc, z, Rd, tc, ll, w_post):  # pragma: no cover - c
                         A[a * nc + b] -= f * HP[c * nc + b]
             for a in range(nc):
                 for b in range(na):
-                    B[a * nm + b] = A[a * nc + mc[act[b]]] - Kt[b * nc + a] * Rd[k * nz + mz[act[b]]]
+                    B[a * nm + b] = A[a * nc + mc[act[b]]] - Kt[b * nc + a] * Rd[br + mz[act[b]]]
             for a in range(nc):
                 for b in range(a, nc):
                     s = A[a * nc + b]

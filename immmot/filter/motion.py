@@ -60,7 +60,12 @@ the Jacobian's omega column needs: ``dE_n/dphi = i E_{n+1}``) come from their Ta
 (16 terms, truncation < 1e-20 there), above it from the closed form, so f and the Jacobian
 are free of 0/0 and continuous across the threshold to rounding error.
 
-Measurement: ``z = x[MEAS_IDX]`` (H is a selection), one ``R`` per class for every model.
+Measurement: ``z = x[MEAS_IDX]`` (H is a selection).
+
+Per-model noise: every model of a class has its own Q (its row of ``q (T, M, NQ)``), R and newborn P
+(``motion.classes.<class>.models.<model>``, :meth:`immmot.config.tree.ClassMotion.model_noise`); by default
+they are the class's. The sizes are one filter per track shared by every model, so their Q (``q_size``),
+R and P stay the class's.
 """
 
 from __future__ import annotations
@@ -84,7 +89,8 @@ from immmot.state import (
 
 @dataclass(frozen=True, kw_only=True)
 class MotionNoise:
-    """Process-noise parameters of one class (continuous-time PSDs and priors, SI units)."""
+    """Process-noise parameters of one class, or of one model of a class (continuous-time PSDs and priors, SI
+    units)."""
 
     q_acc: float = 0.5
     """Horizontal white-noise acceleration PSD per axis, m^2/s^3 (CV, CTRV)."""
@@ -124,15 +130,15 @@ class MotionNoise:
 NOISE_PARAMS: tuple[str, ...] = (
     "q_acc", "q_acc_z", "q_jerk", "q_jerk_z", "q_omega", "q_yaw", "q_size", "var_acc", "var_acc_z", "var_omega",
 )
-"""Columns of the per-track noise array ``q (T, NQ)`` taken by :func:`process_noise`."""
+"""Columns of the noise arrays ``q (T, M, NQ)`` / ``q (T, NQ)`` taken by :func:`process_noise`."""
 NQ = len(NOISE_PARAMS)
 NOISE_INDEX: dict[str, int] = {name: i for i, name in enumerate(NOISE_PARAMS)}
-"""Column of each of :data:`NOISE_PARAMS` in ``q (T, NQ)``."""
+"""Column of each of :data:`NOISE_PARAMS` in ``q (..., NQ)``."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class MeasurementNoise:
-    """Detector noise of one class (standard deviations); gives the same R to every model.
+    """Detector noise of one class, or of one model of a class (standard deviations): R, diagonal.
 
     ``velocity: false`` for detectors without a velocity (PointRCNN on KITTI, the AB3DMOT CenterPoint
     text files): vx, vy are then not measured — their variance in R is +inf, which the update treats
@@ -183,7 +189,8 @@ def _known(class_name: str) -> str:
 
 
 def noise_table(noises: Sequence[MotionNoise]) -> np.ndarray:
-    """Stack per-class noise parameters (C, NQ); index it with the track labels."""
+    """Stack noise parameters ``(len(noises), NQ)``: one row per class (index it with the track labels), or per
+    model slot (a class's ``(M, NQ)``)."""
     return np.stack([n.as_array() for n in noises])
 
 
@@ -418,18 +425,17 @@ def add_process_noise(P: np.ndarray, x: np.ndarray, dt: np.ndarray, q: np.ndarra
     """``P += Q`` in place for every model (only Q's non-zero entries are touched); returns P.
 
     ``P (T, M, n, n)``, ``x (T, M, n)`` the state Q is linearised at (the prior), ``dt (T,)``,
-    ``q (T, NQ)`` with columns :data:`NOISE_PARAMS` (rows of :func:`noise_table` indexed by label).
+    ``q (T, M, NQ)`` each slot's noise parameters (columns :data:`NOISE_PARAMS`), or ``q (T, NQ)`` the
+    same for every slot (rows of :func:`noise_table` indexed by label).
     The added Q is symmetric up to rounding (:func:`process_noise` returns it exactly symmetric).
     """
     x, dt = _check(x, dt)
     T, M, n = x.shape
-    q = np.asarray(q, dtype=float)
-    if q.shape != (T, NQ):
-        raise ValueError(f"expected q ({T}, {NQ}), got {q.shape}")
+    q = per_model_noise(q, T, M)
     plan = model_plan(models)
     dtp = _dt_powers(dt)
     flat = P.reshape(-1) if P.flags.c_contiguous else None  # np.add.at on flat indices: ~2x faster
-    vals = q[:, plan.q_par] * plan.q_coeff * dtp[:, plan.q_pow]
+    vals = q[:, plan.q_slot, plan.q_par] * plan.q_coeff * dtp[:, plan.q_pow]
     if flat is not None:
         np.add.at(flat, _flat_index(models, T, "q"), vals.ravel())
     else:
@@ -450,13 +456,25 @@ def add_process_noise(P: np.ndarray, x: np.ndarray, dt: np.ndarray, q: np.ndarra
         Cc[..., 1, 2] = ja
         Cc[..., 2, 0] = 0.5 * jv
         Cc[..., 3, 0] = ja * (-1.0 / 6.0)
-        Hm = dtp[:, _HM_POW] * (q[:, NOISE_INDEX["q_omega"], None, None] / _HM_POW)  # q_omega dt^(k+l+1)/(k+l+1)
-        Qw = np.ascontiguousarray(np.swapaxes(C, -1, -2)) @ (Hm[:, None] @ C)  # q_omega C^T Hm C
+        # q_omega dt^(k+l+1) / (k+l+1), each turning slot its own q_omega: (T, S, 4, 4)
+        Hm = dtp[:, None, _HM_POW] * (q[:, ts, NOISE_INDEX["q_omega"], None, None] / _HM_POW)
+        Qw = np.ascontiguousarray(np.swapaxes(C, -1, -2)) @ (Hm @ C)  # q_omega C^T Hm C
         if flat is not None:
             np.add.at(flat, _flat_index(models, T, "omega"), Qw.ravel())
         else:
             P[:, ts[:, None, None], QOMEGA_IDX[:, None], QOMEGA_IDX] += Qw
     return P
+
+
+def per_model_noise(q: np.ndarray, T: int, M: int) -> np.ndarray:
+    """Noise parameters ``q (T, M, NQ)`` (one row per model slot) from ``(T, M, NQ)`` or ``(T, NQ)`` (the same
+    row for every slot: a broadcast view)."""
+    q = np.asarray(q, dtype=float)
+    if q.shape == (T, NQ):
+        return np.broadcast_to(q[:, None, :], (T, M, NQ))
+    if q.shape != (T, M, NQ):
+        raise ValueError(f"expected q ({T}, {M}, {NQ}) or ({T}, {NQ}), got {q.shape}")
+    return q
 
 
 @lru_cache(maxsize=256)
@@ -475,7 +493,7 @@ def _flat_index(models: tuple[int, ...], T: int, which: str) -> np.ndarray:
 
 def process_noise(x: np.ndarray, dt: np.ndarray, q: np.ndarray,
                   models: tuple[int, ...] = tuple(range(4))) -> np.ndarray:
-    """Process noise of every model: x (T, M, n), dt (T,), q (T, NQ) -> Q (T, M, n, n), symmetric."""
+    """Process noise of every model: x (T, M, n), dt (T,), q (T, M, NQ) or (T, NQ) -> Q (T, M, n, n), symmetric."""
     x = np.asarray(x, dtype=float)
     Q = add_process_noise(np.zeros(x.shape + (x.shape[-1],)), x, dt, q, models)
     Q += np.swapaxes(Q, -1, -2)
@@ -527,6 +545,7 @@ def innovation_cov(P: np.ndarray, R: np.ndarray) -> np.ndarray:
 
 __all__ = [
     "MotionNoise", "MeasurementNoise", "NOISE_PARAMS", "NQ", "MEAS_DIM", "default_motion_noise",
-    "default_measurement_noise", "noise_table", "initial_covariance_diag", "turn_integrals", "PHI_SERIES",
+    "default_measurement_noise", "noise_table", "initial_covariance_diag", "per_model_noise", "turn_integrals",
+    "PHI_SERIES",
     "propagate", "process_noise", "MotionModel", "CV", "CA", "CTRV", "CTRA", "MODELS", "measure", "innovation_cov",
 ]
