@@ -310,6 +310,14 @@ def render_markdown(doc: dict) -> str:
              f"{w['samples']} samples", ""]
     runs = doc["runs"]
     fit = doc.get("fit")
+    m = doc.get("machine", {})
+    if "seconds" in doc:
+        train = f" --train-scenes {fit['train_world']['scenes']} --train-seed {fit['train_world']['seed']}" if fit else \
+            " --train-scenes 0"
+        lines += [f"`immmot bench accuracy --scenes {w['scenes']} --seed {w['seed']}{train} --workers "
+                  f"{m.get('workers', '?')}`: {len(runs)} runs in {doc['seconds']:.0f} s on {m.get('cpus', '?')} cpus "
+                  f"(load average {m.get('load_start', float('nan')):.1f} at the start, "
+                  f"{m.get('load_end', float('nan')):.1f} at the end), scored with {doc.get('evaluation', '?')}.", ""]
     variants = [("", "")] + ([(FIT_SUFFIX, " with the noise fitted on the training world")] if fit else [])
     if fit:
         tw = fit["train_world"]
