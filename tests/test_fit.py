@@ -204,3 +204,18 @@ def test_fitted_transitions_are_written_as_valid_probabilities():
     cfg = tracker_config_from_mapping(mapping)
     np.testing.assert_allclose(cfg.motion.classes["car"].imm.markov, imm.markov, atol=1e-4)
     np.testing.assert_allclose(cfg.motion.classes["car"].imm.initial, imm.initial, atol=1e-4)
+
+
+def test_frames_without_ground_truth_break_tracks_and_none_at_all_is_an_error():
+    import dataclasses
+
+    from immmot.errors import InputError
+
+    frames = _frames(6, np.full(9, 0.1))
+    frames[3] = dataclasses.replace(frames[3], gt=None)  # a frame with nothing annotated (KITTI: no label line)
+    tracks, res = read_frames(frames, TrackerConfig().preprocess.score_thresholds())
+    assert tracks.alive.shape == (40, 6) and not tracks.alive[:, 3].any() and tracks.alive[:, [0, 1, 2, 4, 5]].all()
+    assert tracks.steps == 40 * 3  # 0->1, 1->2, 4->5
+    assert len(res.r[CAR]) == 5 * 32
+    with pytest.raises(InputError, match="no frame of the source has ground truth"):
+        read_frames([dataclasses.replace(f, gt=None) for f in frames], TrackerConfig().preprocess.score_thresholds())

@@ -21,6 +21,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from immmot.classes import TRACKING_CLASSES
+from immmot.errors import InputError
 from immmot.filter.motion import wrap
 from immmot.frames import Frame
 
@@ -71,7 +72,8 @@ def read_frames(frames: Iterable[Frame], score_thresholds: np.ndarray, *,
     """One pass over labelled frames: the ground-truth trajectories and the matched detection residuals.
 
     ``score_thresholds (C,)``: a detection is used when its score is above its class's (the tracker's
-    score filter). Frames without ground truth are an error (nothing to learn from)."""
+    score filter). A frame without ground truth (``Frame.gt`` None) has nothing annotated; a source without any is
+    an :class:`InputError`."""
     C = len(TRACKING_CLASSES)
     res: dict[int, list[np.ndarray]] = {c: [] for c in range(C)}
     rng: dict[int, list[np.ndarray]] = {c: [] for c in range(C)}
@@ -79,13 +81,15 @@ def read_frames(frames: Iterable[Frame], score_thresholds: np.ndarray, *,
     n_det = dict.fromkeys(range(C), 0)
     scenes: list[dict] = []  # per scene: instance -> (label, {step: (t, z)})
     cur, scene, step = None, None, -1
+    labelled = 0
     for f in frames:
-        if f.gt is None:
-            raise ValueError(f"scene {f.scene}, frame {f.index} (token {f.token}) has no ground truth to fit on")
         if f.scene != scene:
             scene, step, cur = f.scene, -1, {}
             scenes.append(cur)
         step += 1
+        if f.gt is None:  # nothing annotated in this frame (a KITTI frame without label lines): tracks break here
+            continue
+        labelled += 1
         g = f.gt
         zg = _measurement_order(np.asarray(g.boxes, float), np.asarray(g.velocity, float))
         for i, inst in enumerate(g.instance):
@@ -111,6 +115,8 @@ def read_frames(frames: Iterable[Frame], score_thresholds: np.ndarray, *,
             r[:, 8] = np.where(np.abs(yaw) > 0.5 * np.pi, wrap(yaw + np.pi), yaw)  # a flipped heading is aligned
             res[c].append(r)
             rng[c].append(np.hypot(zg[b, 0] - ego[0], zg[b, 1] - ego[1]))
+    if not labelled:
+        raise InputError("no frame of the source has ground truth to fit on (labels, annotations)")
     tracks = _stack(scenes)
     cat = {c: np.concatenate(v) if v else np.zeros((0, 9)) for c, v in res.items()}
     cat_r = {c: np.concatenate(v) if v else np.zeros(0) for c, v in rng.items()}
