@@ -25,9 +25,13 @@ $(VENV)/.installed: pyproject.toml Makefile
 demo: install
 	CI=$${CI:-} $(BIN)/immmot demo
 
-# pytest exit 5 means "no tests collected": a failure here, never a silent pass.
+# The whole suite on TEST_WORKERS pytest-xdist worker processes (TEST_WORKERS=0: in one process),
+# each test file on one worker (--dist loadfile: a module's fixtures are built once); a plain
+# `pytest tests/test_x.py` runs in one process. pytest exit 5 means "no tests collected": a
+# failure here, never a silent pass.
+TEST_WORKERS ?= 2
 test: install
-	@$(BIN)/python -m pytest -q; rc=$$?; \
+	@$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile; rc=$$?; \
 	if [ $$rc -eq 5 ]; then echo "pytest collected no tests" >&2; exit 1; fi; exit $$rc
 
 clean:

@@ -1,29 +1,46 @@
-"""What the test files share: the numba warm-up, the synthetic worlds, the ``slow`` rule, helpers.
+"""What the test files share: parallel runs, the numba warm-up, the synthetic worlds, the ``slow`` rule,
+shared functions.
 
+* Parallel runs: ``make test`` runs the suite on pytest-xdist workers (``-n 2 --dist loadfile``: each
+  test file on one worker, so that a module-scoped fixture is built once); a plain ``pytest`` runs it
+  in one process. What the processes of one run share lives in :func:`run_folder` (pytest's base
+  temporary folder of the run), each shared thing made by one of them under a lock (:func:`run_lock`);
+  :func:`free_port` hands each worker ports that no other worker gets.
 * numba: at session start every compiled kernel is compiled, or loaded from numba's on-disk cache,
   on a tiny input (:func:`warm_numba`: :mod:`immmot.warmup`), so that no test carries the compile
-  time and the child processes some tests start find the cache filled.
+  time and the child processes some tests start find the cache filled. Under xdist each worker
+  does it (one at a time, so that a cold cache is compiled once and loaded by the others) and the
+  controller, which runs no test, does not.
 * Synthetic worlds: :class:`SynthWorlds` generates each distinct world once per run (session
-  scope, in pytest's temporary folder) and reads its frames once; ``demo_scene`` (one scene of
-  configs/synth_demo.yaml, 40 key frames) is the world several test files share.
+  scope, in the run's shared folder, whichever worker asks first) and each process reads its
+  frames once; ``demo_scene`` (one scene of configs/synth_demo.yaml, 40 key frames) is the world
+  several test files share. The worlds are read-only: after each test file that uses them they are
+  checked unchanged (their frames and their files), and a file that changed one gets an error.
 * ``slow`` marks the tests that run the nuScenes devkit's evaluation (itself or through a fixture
   they set up); a test that runs it in this process without the marker fails. CI runs every test;
   ``-m "not slow"`` leaves them out of a quick local run.
-* Helpers: :class:`Keep` (a sink keeping every report), reading a recording back (:func:`recording_rows`,
+* Shared functions: :class:`Keep` (a sink keeping every report), reading a recording back (:func:`recording_rows`,
   :func:`recording_entities`, :func:`rrd_verify`), :func:`three_scenes`, :data:`CHILD_PROLOGUE` of the SIGINT
   tests' child scripts, and the small Argoverse 2 logs (:func:`write_small_log`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import functools
+import hashlib
+import itertools
 import os
+import pickle
+import random
+import socket
 import subprocess
 import textwrap
 import warnings
 from pathlib import Path
-from typing import NamedTuple
+from typing import Iterator, NamedTuple
 
 import numpy as np
 import pytest
@@ -33,28 +50,155 @@ CONFIGS = ROOT / "configs"
 TRACKER_CFG = CONFIGS / "imm_mot_nuscenes.yaml"
 WORLD_CFG = CONFIGS / "synth_demo.yaml"
 
+# ----------------------------------------------------------------------------- parallel runs
+
+
+def xdist_worker(config: pytest.Config) -> str | None:
+    """This process's pytest-xdist worker id (``gw0``, ...), or None when it is not a worker."""
+    workerinput = getattr(config, "workerinput", None)
+    return workerinput["workerid"] if workerinput is not None else None
+
+
+def xdist_controller(config: pytest.Config) -> bool:
+    """Whether this process is pytest-xdist's controller, which hands the tests to its workers and runs none."""
+    return xdist_worker(config) is None and getattr(config.option, "dist", "no") != "no"
+
+
+def run_folder(factory: pytest.TempPathFactory) -> Path:
+    """The folder every process of this run shares: pytest's base temporary folder of the run. A
+    worker's own base folder (``popen-gw0``, ...) is inside the controller's; a run without workers
+    has only its own. Never the folder above that, which other runs share."""
+    base = factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+@contextlib.contextmanager
+def run_lock(factory: pytest.TempPathFactory, name: str) -> Iterator[Path]:
+    """Hold the run-wide lock ``name`` (an exclusive ``flock`` on ``shared/<name>.lock`` of
+    :func:`run_folder`) while the block runs; yields that ``shared`` folder."""
+    shared = run_folder(factory) / "shared"
+    shared.mkdir(exist_ok=True)
+    with open(shared / f"{name}.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield shared
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _ephemeral_low() -> int:
+    """The lowest port the OS hands out by itself (to ``bind(port 0)`` and to outgoing connections)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+PORT_BASE = 10000
+"""The first port of the band :func:`free_port` splits between the workers (the band ends below the
+ports the OS hands out itself)."""
+
+
+def _port_band() -> range:
+    """This process's share of the ports from :data:`PORT_BASE` up to the OS's own ones: one slice per
+    xdist worker (``PYTEST_XDIST_WORKER`` = ``gwN``, ``PYTEST_XDIST_WORKER_COUNT``), all of it without workers."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    index = int(worker[2:]) if worker[2:].isdigit() else 0
+    count = max(int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1), index + 1)
+    size = (_ephemeral_low() - PORT_BASE) // count
+    return range(PORT_BASE + index * size, PORT_BASE + (index + 1) * size)
+
+
+def _bindable(port: int) -> bool:
+    """Whether a server could listen on 127.0.0.1:port now (SO_REUSEADDR, as the servers the tests start)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+@functools.cache
+def _port_sequence() -> Iterator[int]:
+    """This process's ports, each handed out once: its band from a random place, round to that place."""
+    band = _port_band()
+    if len(band) < 100:  # no room below the OS's ports: let the OS pick (viewer.app.free_port)
+        return iter(())
+    start = random.Random().randrange(len(band))  # another run of the suite on this machine starts elsewhere
+    return itertools.chain(band[start:], band[:start])
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that can be bound now, for a test that must name a port before
+    something listens on it (a child process given ``--web-port N``). Each xdist worker takes its
+    ports from its own band (:func:`_port_band`), below the range the OS picks ports from for
+    ``bind(0)`` and outgoing connections, and never hands out a port twice: no other worker, and no
+    connection of this one, can take the port between this call and the child's ``bind``."""
+    for port in _port_sequence():
+        if _bindable(port):
+            return port
+    from viewer.app import free_port as os_pick
+
+    return os_pick()
+
+
 # ----------------------------------------------------------------------------- numba warm-up
 
 
-def warm_numba() -> float:
+def warm_numba() -> tuple[float, int]:
     """Every kernel of every preset kind of tracker compiled or loaded (:func:`immmot.warmup.warm_up`:
-    the paper's method, the baseline, each association metric, each lifecycle kind). Seconds taken."""
+    the paper's method, the baseline, each association metric, each lifecycle kind). (Seconds taken,
+    kernels compiled.)"""
     from immmot.warmup import warm_up
 
-    return warm_up(echo=None).seconds
+    done = warm_up(echo=None)
+    return done.seconds, done.compiled
+
+
+_WARM_UP_LINES = pytest.StashKey[list]()
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    """The numba warm-up, before any test runs. A failure here is only reported: the tests that use
-    the failing code fail on their own, with their own names."""
+    """The numba warm-up, before any test runs (not on xdist's controller: its workers each do it,
+    one at a time under a run-wide lock, so that a cold cache is compiled by the first and loaded by
+    the others). A failure here is only reported: the tests that use the failing code fail on their
+    own, with their own names."""
+    config = session.config
+    if xdist_controller(config):
+        return
     try:
-        seconds = warm_numba()
-        line = f"numba warm-up: every kernel compiled or loaded from the cache in {seconds:.1f} s"
+        if xdist_worker(config) is not None:
+            with run_lock(config._tmp_path_factory, "numba"):  # the factory pytest's tmp_path_factory returns
+                seconds, compiled = warm_numba()
+        else:
+            seconds, compiled = warm_numba()
+        line = (f"numba warm-up: every kernel compiled or loaded from the cache in {seconds:.1f} s"
+                f" ({compiled} compiled)")
     except Exception as exc:  # noqa: BLE001 - the tests report it properly
         line = f"numba warm-up failed ({type(exc).__name__}: {exc}); the tests will show where"
-    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if xdist_worker(config) is not None:
+        config.workeroutput["numba_warm_up"] = line  # reported by the controller (pytest_testnodedown)
+        return
+    reporter = config.pluginmanager.get_plugin("terminalreporter")
     if reporter is not None:
         reporter.write_line(line)
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_testnodedown(node, error) -> None:
+    """xdist's controller: keep each worker's warm-up line for the end of the report."""
+    line = getattr(node, "workeroutput", {}).get("numba_warm_up")
+    if line:
+        lines = node.config.stash.setdefault(_WARM_UP_LINES, [])
+        lines.append(f"{node.workerinput['workerid']}: {line}")
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config: pytest.Config) -> None:
+    """xdist's controller: each worker's warm-up line (a run without workers printed its own at the start)."""
+    for line in sorted(config.stash.get(_WARM_UP_LINES, [])):
+        terminalreporter.write_line(line)
 
 
 # ----------------------------------------------------------------------------- the slow marker
@@ -104,7 +248,7 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo):
 
 
 class SynthWorld(NamedTuple):
-    """A generated world: its own folder (the dataroot is ``summary.root``), how it was made, its frames."""
+    """A generated world: its folder (the dataroot, ``summary.root``), how it was made, its frames."""
 
     folder: Path
     summary: object  # immmot.synth.pipeline.GenerationSummary
@@ -112,12 +256,26 @@ class SynthWorld(NamedTuple):
     frames: list  # the key frames of split synth_val, ground truth included
 
 
+def _fingerprint(world: SynthWorld) -> tuple[str, str]:
+    """What a test must not change of a world: (digest of its frames, digest of its files' names, sizes
+    and modification times)."""
+    frames = hashlib.sha256(pickle.dumps(world.frames, protocol=pickle.HIGHEST_PROTOCOL)).hexdigest()
+    files = hashlib.sha256()
+    for f in sorted(world.folder.rglob("*")):
+        st = f.lstat()
+        files.update(f"{f.relative_to(world.folder)} {st.st_size} {st.st_mtime_ns}\n".encode())
+    return frames, files.hexdigest()
+
+
 class SynthWorlds:
-    """Worlds of configs/synth_demo.yaml with overrides, each generated and read once per run."""
+    """Worlds of configs/synth_demo.yaml with overrides, each generated once per run (by the first
+    process of the run that asks for it, into ``shared/world-<digest of the overrides>`` of
+    :func:`run_folder`, under that world's :func:`run_lock`) and read once per process."""
 
     def __init__(self, factory: pytest.TempPathFactory) -> None:
         self._factory = factory
         self._cache: dict[tuple, SynthWorld] = {}
+        self._fingerprints: dict[tuple, tuple[str, str]] = {}
 
     def get(self, *overrides: str, points: bool = True) -> SynthWorld:
         """The world with ``overrides`` (``world.n_scenes=1``, ...); ``points``: frames with their LiDAR points."""
@@ -127,18 +285,63 @@ class SynthWorlds:
             from immmot.data.nuscenes.results import load_detections
             from immmot.synth.pipeline import VAL_SPLIT, generate, load_synth_config
 
-            folder = self._factory.mktemp("synth_world")
-            cfg = load_synth_config(WORLD_CFG, list(overrides))
-            summary = generate(cfg, folder / "world")
+            name = "world-" + hashlib.sha256(repr(overrides).encode()).hexdigest()[:16]
+            with run_lock(self._factory, name) as shared:
+                folder = shared / name
+                made = folder / "made.pickle"  # (cfg, summary), written last: the world is whole
+                if not made.is_file():
+                    cfg = load_synth_config(WORLD_CFG, list(overrides))
+                    summary = generate(cfg, folder / "world", overwrite=True)  # over a crashed attempt's
+                    tmp = made.with_suffix(".tmp")
+                    tmp.write_bytes(pickle.dumps((cfg, summary)))
+                    tmp.replace(made)
+                cfg, summary = pickle.loads(made.read_bytes())
             dets, _ = load_detections(summary.detections_path)
             frames = list(iter_frames(summary.root, cfg.version, VAL_SPLIT, dets, load_points=points))
-            self._cache[key] = SynthWorld(folder, summary, cfg, frames)
+            world = SynthWorld(folder / "world", summary, cfg, frames)
+            self._cache[key] = world
+            self._fingerprints[key] = _fingerprint(world)
         return self._cache[key]
+
+    def changed(self) -> list[str]:
+        """The worlds changed since they were read or last checked (their frames in this process, their
+        files by any process): one line each. The worlds as they are now are the next check's reference."""
+        out = []
+        for key, world in self._cache.items():
+            now = _fingerprint(world)
+            what = [w for w, a, b in zip(("its frames", "its files"), now, self._fingerprints[key]) if a != b]
+            if what:
+                out.append(f"the world {' '.join(key[0])} (points={key[1]}): {' and '.join(what)}")
+            self._fingerprints[key] = now
+        return out
 
 
 @pytest.fixture(scope="session")
 def synth_worlds(tmp_path_factory: pytest.TempPathFactory) -> SynthWorlds:
+    """The run's synthetic worlds, shared and read-only (copy what you change: ``copy.deepcopy(frames)``,
+    your own folder): :func:`worlds_unchanged` fails a test file that changed one."""
     return SynthWorlds(tmp_path_factory)
+
+
+_WORLD_USERS = pytest.StashKey[set]()
+
+
+def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config, items: list) -> None:
+    config.stash[_WORLD_USERS] = {item.path for item in items if "synth_worlds" in item.fixturenames}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def worlds_unchanged(request: pytest.FixtureRequest) -> Iterator[None]:
+    """After the last test of a file that uses the synthetic worlds: an error naming the file if one of
+    its tests changed a world's frames (in this process) or files (the next file's tests would get
+    the changed world)."""
+    if request.path not in request.config.stash.get(_WORLD_USERS, set()):
+        yield
+        return
+    worlds: SynthWorlds = request.getfixturevalue("synth_worlds")
+    yield
+    changed = worlds.changed()  # said once, by this file
+    assert not changed, f"{request.node.nodeid} changed what the other test files share: " + "; ".join(changed)
 
 
 @pytest.fixture(scope="session")

@@ -663,7 +663,7 @@ def test_inspector_in_chromium_opens_at_the_id_switch_with_both_tracks_plots(rea
     from browser import crop, has_content, open_page, require_browser, saturated_fraction
 
     require_browser()
-    from viewer.app import free_port
+    from conftest import free_port
 
     path, index = real
     switches = [e for e in index.errors if e.kind == "idsw"]

@@ -565,7 +565,7 @@ def test_view_without_display_says_how_to_open(recorded, monkeypatch):
 
 
 def test_connect_without_a_viewer_fails_fast(tmp_path):
-    from viewer.app import free_port
+    from conftest import free_port
 
     with pytest.raises(InputError, match="no Rerun viewer is listening"):
         RerunSink(tmp_path / "x.rrd", connect=str(free_port()))
@@ -574,7 +574,7 @@ def test_connect_without_a_viewer_fails_fast(tmp_path):
 
 def test_connect_streams_to_a_running_viewer(recorded, tmp_path):
     """--connect: a headless Rerun server (``rerun --save``) receives the live stream."""
-    from viewer.app import free_port
+    from conftest import free_port
 
     _, reports, _ = recorded
     port = free_port()

@@ -35,10 +35,10 @@ from browser import crop, frame_numbers, has_content, open_page, require_browser
 from immmot.config.tree import load_tracker_config  # noqa: E402
 from immmot.errors import InputError  # noqa: E402
 from immmot.run import run_tracker  # noqa: E402
-from viewer.app import WebServer, free_port  # noqa: E402
+from viewer.app import WebServer  # noqa: E402
 from viewer.logger import RerunSink  # noqa: E402
 
-from conftest import TRACKER_CFG  # noqa: E402
+from conftest import TRACKER_CFG, free_port  # noqa: E402
 
 # Console warnings of the page that are not the recording's nor ours, and why each is benign.
 # Console errors and page errors: none is tolerated.
@@ -150,13 +150,16 @@ PORTS_LINE = r"page on port (\d+), data on port (\d+)"
 
 
 def serve(processes: list[ViewProcess], rec: Path, *extra: str) -> tuple[ViewProcess, str, tuple[int, int]]:
-    """`immmot view REC --web --no-browser` on free ports: the process, its URL, its two ports."""
-    vp = start_view(str(rec), "--web", "--web-port", "0", "--data-port", "0", "--no-browser", *extra)
+    """`immmot view REC --web --no-browser` on free ports (the page's from conftest's :func:`free_port`,
+    the data port 0: the OS's pick): the process, its URL, its two ports."""
+    web_port = free_port()
+    vp = start_view(str(rec), "--web", "--web-port", str(web_port), "--data-port", "0", "--no-browser", *extra)
     processes.append(vp)
     url = vp.read_until(URL_LINE)
     assert url is not None, vp.finish()
     ports = vp.read_until(PORTS_LINE)
     assert ports is not None, vp.finish()
+    assert int(ports.group(1)) == web_port, ports.group(0)
     return vp, url.group(1), (int(ports.group(1)), int(ports.group(2)))
 
 
