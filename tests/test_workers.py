@@ -209,9 +209,14 @@ def test_interrupted_recording_keeps_only_finished_scenes(tmp_path):
     from rerun.chunk import RrdReader
 
     out, rec = tmp_path / "out" / "results.json", tmp_path / "out" / "rec"
-    with pytest.raises(KeyboardInterrupt):
-        _run(ScenesSource(interrupt_mark=tmp_path / "mark"), out, 2,
-             recording=RecordingOptions(rrd=rec, per_scene=True, points="none"))
+    # Python's own Ctrl-C handler for the test (a pytest-xdist worker process ignores SIGINT)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            _run(ScenesSource(interrupt_mark=tmp_path / "mark"), out, 2,
+                 recording=RecordingOptions(rrd=rec, per_scene=True, points="none"))
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["rec.partial"]
     kept = sorted(p.name for p in (tmp_path / "out" / "rec.partial").iterdir())
     assert kept and set(kept) <= {"s0.rrd", "s0.tracks.rrd", "s1.rrd", "s1.tracks.rrd"}, kept
