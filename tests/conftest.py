@@ -367,6 +367,30 @@ class Keep:
         pass
 
 
+class Compiles:
+    """How many numba compilations started inside :func:`counting_compiles`."""
+
+    n = 0
+
+
+@contextlib.contextmanager
+def counting_compiles() -> Iterator[Compiles]:
+    """``with counting_compiles() as c: ...``: ``c.n`` numba compilations started inside the block."""
+    from numba.core import event
+
+    count = Compiles()
+
+    class Listener(event.Listener):
+        def on_start(self, ev) -> None:
+            count.n += 1
+
+        def on_end(self, ev) -> None:
+            pass
+
+    with event.install_listener("numba:compile", Listener()):
+        yield count
+
+
 def nonblank_lines(text: str) -> list[str]:
     """The lines of a command's output that are not blank."""
     return [ln for ln in text.splitlines() if ln.strip()]

@@ -43,8 +43,8 @@ from immmot.config.yamlio import parse_override
 from immmot.errors import ConfigError
 from immmot.synth.pipeline import load_synth_config
 
-from conftest import (ROOT, TRACKER_CFG, WORLD_CFG, needs_log, nonblank_lines, one_error_line, shipped_log,
-                      write_table)
+from conftest import (ROOT, TRACKER_CFG, WORLD_CFG, Compiles, counting_compiles, needs_log, nonblank_lines,
+                      one_error_line, shipped_log, write_table)
 
 Q_ACC = "motion.classes.car.noise.q_acc"
 needs_numba = pytest.mark.skipif(not backend.use_numba(), reason="numba not installed or IMMMOT_NUMBA=0")
@@ -273,25 +273,17 @@ def test_the_warm_up_announces_and_times_a_compile_and_is_silent_when_warm(cold_
 
 @needs_numba
 def test_the_reported_speed_never_includes_the_compile(world, tmp_path, cold_kernel, monkeypatch) -> None:
-    from numba.core import event
-
     import immmot.app.pipeline as pipeline
 
-    class Count(event.Listener):
-        n = 0
-
-        def on_start(self, ev) -> None:
-            self.n += 1
-
-        def on_end(self, ev) -> None:
-            pass
-
-    during = Count()
+    during = Compiles()
     timed = pipeline.run_tracker
 
     def counted(*args, **kwargs):
-        with event.install_listener("numba:compile", during):
-            return timed(*args, **kwargs)
+        with counting_compiles() as c:
+            try:
+                return timed(*args, **kwargs)
+            finally:
+                during.n += c.n
 
     monkeypatch.setattr(pipeline, "run_tracker", counted)
     out = tmp_path / "res.json"

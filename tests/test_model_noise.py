@@ -22,6 +22,8 @@ from immmot.state import (
 )
 from immmot.tracker import Tracker, _params
 
+from conftest import counting_compiles
+
 CAR = TRACKING_CLASSES.index("car")
 CV, CA, CTRV, CTRA = (MODEL_INDEX[m] for m in ("CV", "CA", "CTRV", "CTRA"))
 SIZES = [W, W + 1, W + 2]
@@ -156,8 +158,6 @@ def test_the_warm_up_covers_per_model_noise() -> None:
     """The kernels take the per-model tables with the signatures the warm-up compiles: tracking with per-model
     noise after the warm-up compiles nothing."""
     pytest.importorskip("numba")
-    from numba.core import event
-
     from immmot import backend
     from immmot.warmup import warm_frames, warm_up
 
@@ -165,17 +165,7 @@ def test_the_warm_up_covers_per_model_noise() -> None:
         pytest.skip("numba switched off")
     warm_up([TrackerConfig()], echo=None)
 
-    class Count(event.Listener):
-        n = 0
-
-        def on_start(self, ev) -> None:
-            self.n += 1
-
-        def on_end(self, ev) -> None:
-            pass
-
-    count = Count()
-    with event.install_listener("numba:compile", count):
+    with counting_compiles() as count:
         tr = Tracker(load_tracker_config(preset("imm_mot_official_noise.yaml")))
         for f in warm_frames():
             tr.step(f)
