@@ -73,6 +73,16 @@ def safe_name(name: str) -> str:
     return out or "scene"
 
 
+def scene_file(folder: Path, scene: str, taken) -> Path:
+    """``<folder>/<scene>.rrd`` of a per-scene run, or ``<scene>-2.rrd``, ``-3``, ... when that name is
+    in ``taken`` (the files of this run so far): a scene name seen again never overwrites a recording."""
+    base = safe_name(scene)
+    path, k = folder / f"{base}.rrd", 2
+    while path in taken:
+        path, k = folder / f"{base}-{k}.rrd", k + 1
+    return path
+
+
 def check_scene_folder(path: Path, force: bool) -> None:
     """The folder of a per-scene run may be (re)written: a folder name (not ``.rrd``), absent or
     empty or (``force``) holding recordings only, and creatable or writable

@@ -75,8 +75,7 @@ from viewer import entities as E
 from viewer import style as S
 from viewer._common import reserve_file as _reserve_file
 from viewer._common import reserve_folder as _reserve_folder
-from viewer._common import safe_name as _safe_name
-from viewer._common import KEY_FRAME_HZ, FileWatch, point_mode, series_file
+from viewer._common import KEY_FRAME_HZ, FileWatch, point_mode, scene_file, series_file
 from viewer._common import sigint_deferred as _sigint_deferred
 from viewer.blueprint import default_blueprint
 from viewer.gt_match import GT_FN, GT_TP, GTMatch, GTMatcher
@@ -912,11 +911,7 @@ class RerunSink:
         (written as a hidden temporary file, renamed when it is closed)."""
         self._close_stream()
         _trim_heap()
-        path = self.path / f"{_safe_name(scene)}.rrd"
-        k = 2
-        while path in self.files:  # a scene name seen again in this run: never overwrite its file
-            path = self.path / f"{_safe_name(scene)}-{k}.rrd"
-            k += 1
+        path = scene_file(self.path, scene, self.files)
         tmp = temp_name(path, "partial")
         self.recording_id = str(uuid.uuid4())
         self.rec = rr.RecordingStream(self._app_id, recording_id=self.recording_id)

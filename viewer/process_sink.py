@@ -62,7 +62,7 @@ import numpy as np
 from immmot.errors import ImmmotError
 from immmot.io.atomic import OutputError, place, temp_name, writing
 from immmot.state import MODEL_NAMES
-from viewer._common import (KEY_FRAME_HZ, STOP_SIGNALS, point_mode, reserve_file, reserve_folder, safe_name,
+from viewer._common import (KEY_FRAME_HZ, STOP_SIGNALS, point_mode, reserve_file, reserve_folder, scene_file,
                             series_file, sigint_deferred)
 
 PRELOAD = ["viewer._writer_boot"]
@@ -426,7 +426,6 @@ class RecordingProcess:
         self.writer_stats: list[dict] = []
         self._frame_no = 0
         self._scene: str | None = None
-        self._names: dict[str, int] = {}
         self._current: _Writer | None = None
         self._closing: list[_Writer] = []
         self._writers: list[_Writer] = []  # every writer not yet released (for the finalizer)
@@ -521,10 +520,7 @@ class RecordingProcess:
         self._retire_current()
         while len(self._closing) >= CLOSING_AT_ONCE:
             self._finish(self._closing[0])
-        base = safe_name(scene)
-        k = self._names.get(base, 0) + 1
-        self._names[base] = k
-        path = self.path / (f"{base}.rrd" if k == 1 else f"{base}-{k}.rrd")
+        path = scene_file(self.path, scene, self.files)
         self._scene = scene
         self.files.append(path)
         self._open(temp_name(path, "partial"), scene, final=path)

@@ -317,18 +317,13 @@ def track_scenes(source, cfg: TrackerConfig, writer, *, workers: int, progress: 
 def _record(pool: _Pool, sizes: list[tuple[str, int]], first_ids: list[int], folder: Path,
             progress: Progress) -> SceneRecordings:
     """The recording pass: every scene again, from its first id, with the recording sink only."""
-    from viewer._common import safe_name
+    from viewer._common import scene_file
 
     folder.mkdir(parents=True, exist_ok=True)
-    tasks, names, frame = [], set(), 0
+    tasks, files, frame = [], set(), 0
     for i, (scene, n) in enumerate(sizes):
-        name = f"{safe_name(scene)}.rrd"
-        k = 2
-        while name in names:  # a scene name seen again in this run: never overwrite its file
-            name = f"{safe_name(scene)}-{k}.rrd"
-            k += 1
-        names.add(name)
-        tasks.append(_Task(i, scene, frame, first_ids[i], folder / name))
+        files.add(path := scene_file(folder, scene, files))
+        tasks.append(_Task(i, scene, frame, first_ids[i], path))
         frame += n
     out = SceneRecordings(folder)
     done: dict[int, dict] = {}
